@@ -1,0 +1,1 @@
+"""Shared vocabulary: shape aliases, errors and numerical settings."""

@@ -1,0 +1,314 @@
+r"""Spacecraft attitude control with four reaction wheels in a pyramid (the paper's case study).
+
+State $x = (\theta, \dot\theta)$ with $\theta$ = (roll, pitch, yaw), 3-2-1 Euler angles (rad);
+body rates $\omega = B(\theta)\dot\theta$. Rigid body
+$I\dot\omega = -\omega \times (I\omega + J_w A\Omega) + A u$, with $I = \mathrm{diag}(1, 1, 0.8)$
+kg m$^2$, $A$ (3 x 4) the wheel axes and $u_i$ the torque (N m) wheel $i$ delivers to the
+body along $+a_i$. In the default model the wheel momentum is neglected ($\Omega$ absent, n = 6).
+With ``wheel_momentum=True`` the state gains the wheels' axial rates $\Omega$ (rad/s, n = 10,
+wheel momentum $J_w \Omega_i$ along $a_i$, $J_w = 0.01$ kg m$^2$) with
+$\dot\Omega = -u / J_w$: the wheels take the reaction torque, so the total angular momentum
+is conserved whatever the wheels do.
+
+Faults: loss of effectiveness and torque bias on each wheel ($G_f = g$, $f_a = (\eta-1)u + b$),
+additive sensor faults on the roll, pitch and yaw attitude measurements. Measurements: attitude
+and rates (p = 6, default) or attitude only (p = 3, an analysis configuration).
+
+Everything here is specific to the case study; no generic module imports it.
+"""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._core.errors import ConfigurationError
+from .._core.types import Input, Output, Scalar, ScalarLike, State
+from ..simulation import AbstractController, Noise
+from ..systems import (
+    AbstractControlAffineSystem,
+    FaultScenario,
+    ScenarioDistribution,
+    loss_of_effectiveness,
+    sinusoid,
+)
+
+#: Pyramid default: elevation arcsin(1/sqrt 3) (35.26 deg) gives isotropic torque authority.
+DEFAULT_ELEVATION = math.asin(1.0 / math.sqrt(3.0))
+AZIMUTHS_DEG = (45.0, 135.0, 225.0, 315.0)
+INERTIA_DIAG = (1.0, 1.0, 0.8)  # kg m^2
+WHEEL_INERTIA = 0.01  # kg m^2
+MAX_WHEEL_TORQUE = 0.14  # N m
+KP = (22.5, 18.0, 15.0)
+KD = (12.0, 9.0, 7.5)
+REFERENCE_AMPLITUDE = (0.2, 0.15, 0.1)  # rad
+REFERENCE_FREQUENCY = (0.2, 0.15, 0.1)  # rad/s
+REFERENCE_PHASE = (0.0, 0.5, 1.0)  # rad
+OBSERVER_OFFSET = (0.005, -0.005, 0.005)  # rad, initial attitude error of the observer
+DT = 1e-3  # s
+HORIZON = 60.0  # s
+SCENARIOS = ("nominal", "A", "B")
+
+
+def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
+    """Unit wheel axes $a_i = (\\cos b \\cos az_i, \\cos b \\sin az_i, \\sin b)$ as columns."""
+    az = jnp.deg2rad(jnp.asarray(AZIMUTHS_DEG, dtype=float))
+    b = jnp.asarray(elevation, dtype=float)
+    return jnp.stack([jnp.cos(b) * jnp.cos(az), jnp.cos(b) * jnp.sin(az), jnp.sin(b) * jnp.ones(4)])
+
+
+def euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
+    r"""$B(\theta)$ with $\omega = B(\theta)\dot\theta$ for 3-2-1 angles (roll, pitch, yaw)."""
+    phi, th = theta[0], theta[1]
+    sp, cp, st, ct = jnp.sin(phi), jnp.cos(phi), jnp.sin(th), jnp.cos(th)
+    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
+    return jnp.array([[one, zero, -st], [zero, cp, sp * ct], [zero, -sp, cp * ct]])
+
+
+def inverse_euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
+    r"""$B(\theta)^{-1}$ in closed form (singular at pitch $\pm 90$ deg, like the angles)."""
+    phi, th = theta[0], theta[1]
+    sp, cp, tt, sec = jnp.sin(phi), jnp.cos(phi), jnp.tan(th), 1.0 / jnp.cos(th)
+    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
+    return jnp.array([[one, sp * tt, cp * tt], [zero, cp, -sp], [zero, sp * sec, cp * sec]])
+
+
+def rotation_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
+    r"""Body-to-inertial rotation $R = R_z(\psi) R_y(\vartheta) R_x(\varphi)$ (3-2-1)."""
+    phi, th, psi = theta[0], theta[1], theta[2]
+    c, s = jnp.cos, jnp.sin
+    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, c(phi), -s(phi)], [0.0, s(phi), c(phi)]])
+    ry = jnp.array([[c(th), 0.0, s(th)], [0.0, 1.0, 0.0], [-s(th), 0.0, c(th)]])
+    rz = jnp.array([[c(psi), -s(psi), 0.0], [s(psi), c(psi), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx
+
+
+class Spacecraft(AbstractControlAffineSystem):
+    """The rigid spacecraft of the module docstring. Parameters are arrays (no recompiles)."""
+
+    inertia: Float[Array, "3 3"]
+    inertia_inv: Float[Array, "3 3"]
+    axes: Float[Array, "3 4"]
+    wheel_inertia: Scalar
+    wheel_momentum: bool = eqx.field(static=True)
+    n_outputs: int = eqx.field(static=True)
+
+    def __init__(
+        self,
+        *,
+        elevation: ScalarLike = DEFAULT_ELEVATION,
+        inertia: Float[Array, "3 3"] | None = None,
+        outputs: int = 6,
+        wheel_momentum: bool = False,
+        wheel_inertia: ScalarLike = WHEEL_INERTIA,
+        axes: Float[Array, "3 4"] | None = None,
+    ):
+        """``outputs``: 6 (attitude and rates) or 3 (attitude only). ``axes`` overrides the
+        pyramid given by ``elevation`` (e.g. to model misaligned wheels)."""
+        if outputs not in (3, 6):
+            raise ConfigurationError(f"outputs must be 6 (attitude and rates) or 3, got {outputs}.")
+        self.inertia = (
+            jnp.diag(jnp.asarray(INERTIA_DIAG))
+            if inertia is None
+            else jnp.asarray(inertia, dtype=float)
+        )
+        # Inverted once here: small LAPACK solves inside the integrator cost more than the
+        # rest of the step.
+        self.inertia_inv = jnp.linalg.inv(self.inertia)
+        self.axes = wheel_axes(elevation) if axes is None else jnp.asarray(axes, dtype=float)
+        self.wheel_inertia = jnp.asarray(wheel_inertia, dtype=float)
+        self.wheel_momentum = bool(wheel_momentum)
+        self.n_outputs = outputs
+
+    def __check_init__(self):
+        if self.inertia.shape != (3, 3) or self.axes.shape != (3, 4):
+            raise ConfigurationError(
+                f"inertia must be (3, 3) and axes (3, 4), got {self.inertia.shape} and "
+                f"{self.axes.shape}."
+            )
+
+    # --- dimensions and names -------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return 10 if self.wheel_momentum else 6
+
+    n_inputs = 4
+    actuator_fault_inputs = (0, 1, 2, 3)
+    n_sensor_faults = 3
+    input_names = ("wheel 1", "wheel 2", "wheel 3", "wheel 4")
+    sensor_fault_names = ("roll", "pitch", "yaw")
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        names = ("roll", "pitch", "yaw", "roll rate", "pitch rate", "yaw rate")
+        return (
+            names + tuple(f"wheel {i} speed" for i in range(1, 5)) if self.wheel_momentum else names
+        )
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return self.state_names[: self.n_outputs]
+
+    # --- the model ------------------------------------------------------------------------
+    def body_rates(self, x: State) -> Float[Array, " 3"]:
+        """$\\omega = B(\\theta)\\dot\\theta$ (rad/s)."""
+        return euler_rate_matrix(x[:3]) @ x[3:6]
+
+    def angular_momentum(self, x: State) -> Float[Array, " 3"]:
+        """Total angular momentum in the inertial frame, $R(\\theta)(I\\omega + J_w A\\Omega)$."""
+        return rotation_matrix(x[:3]) @ self._body_momentum(x)
+
+    def kinetic_energy(self, x: State) -> Scalar:
+        """Rotational kinetic energy of the body (J), wheels' spin energy included if modelled."""
+        w = self.body_rates(x)
+        energy = 0.5 * w @ self.inertia @ w
+        if self.wheel_momentum:
+            energy = energy + 0.5 * self.wheel_inertia * jnp.sum(x[6:10] ** 2)
+        return energy
+
+    def _body_momentum(self, x: State) -> Float[Array, " 3"]:
+        h = self.inertia @ self.body_rates(x)
+        return h + self.wheel_inertia * self.axes @ x[6:10] if self.wheel_momentum else h
+
+    def f(self, x: State) -> State:
+        theta, dtheta = x[:3], x[3:6]
+        # d/dt B(theta) = directional derivative of B along theta_dot.
+        b, b_dot = jax.jvp(euler_rate_matrix, (theta,), (dtheta,))
+        w = b @ dtheta
+        w_dot = self.inertia_inv @ -jnp.cross(w, self._body_momentum(x))
+        ddtheta = inverse_euler_rate_matrix(theta) @ (w_dot - b_dot @ dtheta)
+        parts = [dtheta, ddtheta] + ([jnp.zeros(4, dtype=x.dtype)] if self.wheel_momentum else [])
+        return jnp.concatenate(parts)
+
+    def g(self, x: State) -> Float[Array, "n_states 4"]:
+        b_inv = inverse_euler_rate_matrix(x[:3])
+        rows = [jnp.zeros((3, 4), dtype=x.dtype), b_inv @ self.inertia_inv @ self.axes]
+        if self.wheel_momentum:
+            rows.append(-jnp.eye(4, dtype=x.dtype) / self.wheel_inertia)
+        return jnp.concatenate(rows)
+
+    def h(self, x: State) -> Output:
+        return x[: self.n_outputs]
+
+    def actuator_fault_map(self, x: State) -> Float[Array, "n_states 4"]:
+        return self.g(x)
+
+    def sensor_fault_matrix(self) -> Float[Array, "n_outputs 3"]:
+        return jnp.eye(self.n_outputs, 3)
+
+
+class SinusoidalReference(eqx.Module):
+    r"""$\theta_{ref,i}(t) = a_i \sin(w_i t + \varphi_i)$ (rad), with its exact derivative."""
+
+    amplitude: Float[Array, " 3"]
+    angular_frequency: Float[Array, " 3"]
+    phase: Float[Array, " 3"]
+
+    def __init__(
+        self,
+        amplitude=REFERENCE_AMPLITUDE,
+        angular_frequency=REFERENCE_FREQUENCY,
+        phase=REFERENCE_PHASE,
+    ):
+        self.amplitude = jnp.asarray(amplitude, dtype=float)
+        self.angular_frequency = jnp.asarray(angular_frequency, dtype=float)
+        self.phase = jnp.asarray(phase, dtype=float)
+
+    def __call__(self, t: ScalarLike) -> tuple[Float[Array, " 3"], Float[Array, " 3"]]:
+        """Reference attitude and attitude rate at ``t``."""
+        arg = self.angular_frequency * t + self.phase
+        return self.amplitude * jnp.sin(arg), self.amplitude * self.angular_frequency * jnp.cos(arg)
+
+    def state(self, t: ScalarLike) -> Float[Array, " 6"]:
+        """The reference state $(\\theta_{ref}, \\dot\\theta_{ref})$."""
+        return jnp.concatenate(self(t))
+
+
+class AttitudePD(AbstractController):
+    r"""PD attitude control with pseudo-inverse allocation and wheel saturation.
+
+    $u = \mathrm{sat}(A^+ [K_p(\theta_{ref} - \theta_m) + K_d(\dot\theta_{ref} - \dot\theta_m)])$
+
+    $\theta_m$, $\dot\theta_m$ are the *measured* attitude and rates (faults and noise included),
+    $A^+$ the pseudo-inverse allocation, sat the per-wheel limit (N m). The command is saturated
+    here, so ``u_cmd`` is what the wheels are asked for and can deliver when healthy.
+    """
+
+    kp: Float[Array, " 3"]
+    kd: Float[Array, " 3"]
+    allocation: Float[Array, "4 3"]
+    max_torque: Scalar
+    reference: SinusoidalReference
+
+    def __init__(
+        self, system: Spacecraft, *, kp=KP, kd=KD, max_torque=MAX_WHEEL_TORQUE, reference=None
+    ):
+        if system.n_outputs != 6:
+            raise ConfigurationError(
+                "the PD controller needs measured attitude *and* rates (outputs=6); the outputs=3 "
+                "spacecraft is an analysis configuration. Simulate with outputs=6 and analyse the "
+                "trajectory with outputs=3."
+            )
+        self.kp = jnp.asarray(kp, dtype=float)
+        self.kd = jnp.asarray(kd, dtype=float)
+        self.allocation = jnp.linalg.pinv(system.axes)
+        self.max_torque = jnp.asarray(max_torque, dtype=float)
+        self.reference = SinusoidalReference() if reference is None else reference
+
+    def __call__(self, t: Scalar, y: Output) -> Input:
+        theta_ref, rate_ref = self.reference(t)
+        torque = self.kp * (theta_ref - y[:3]) + self.kd * (rate_ref - y[3:6])
+        return jnp.clip(self.allocation @ torque, -self.max_torque, self.max_torque)
+
+
+def scenario(name: str) -> FaultScenario:
+    """The paper's scenarios: ``"nominal"`` (healthy), ``"A"`` (actuators), ``"B"`` (both).
+
+    A: wheel 2 eta = 0.25 on [20, 50] s, wheel 3 eta = 0.5 on [10, 35] s. B: A plus roll sensor
+    0.035 sin(0.6 pi (t - 15)) rad on [15, 50] s and pitch -0.030 cos(0.5 pi (t - 20)) rad on
+    [20, 55] s; yaw healthy.
+    """
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}: expected one of {', '.join(SCENARIOS)}.")
+    if name == "nominal":
+        return FaultScenario.healthy(4, 3)
+    wheels = {1: loss_of_effectiveness(0.25, 20.0, 50.0), 2: loss_of_effectiveness(0.5, 10.0, 35.0)}
+    sensors = {}
+    if name == "B":
+        sensors = {
+            0: sinusoid(0.035, 0.6 * math.pi, 15.0, 50.0),
+            # -0.030 cos(w (t - 20)) = -0.030 sin(w (t - 20) + pi/2)
+            1: sinusoid(-0.030, 0.5 * math.pi, 20.0, 55.0, phase=0.5 * math.pi),
+        }
+    return FaultScenario.build(4, 3, effectiveness=wheels, sensor=sensors)
+
+
+def fault_distribution() -> ScenarioDistribution:
+    """Random faults sized for this case study: wheel biases up to 0.02 N m (14% of the
+    torque limit), attitude sensor faults 5 to 40 mrad."""
+    return ScenarioDistribution(bias_range=(0.005, 0.02), sensor_size_range=(0.005, 0.04))
+
+
+def initial_state(system: Spacecraft, reference: SinusoidalReference | None = None) -> State:
+    """The plant starts on the reference state (wheels at rest when modelled)."""
+    x = (SinusoidalReference() if reference is None else reference).state(0.0)
+    return jnp.concatenate([x, jnp.zeros(4)]) if system.wheel_momentum else x
+
+
+def observer_initial_state(
+    system: Spacecraft, reference: SinusoidalReference | None = None
+) -> State:
+    """The observer starts 0.005, -0.005, 0.005 rad off in roll, pitch, yaw, with exact rates."""
+    x0 = initial_state(system, reference)
+    return x0.at[:3].add(jnp.asarray(OBSERVER_OFFSET))
+
+
+def measurement_noise(
+    attitude_std: float = 1e-4, rate_std: float = 1e-4, *, system: Spacecraft | None = None
+) -> Noise:
+    """White measurement noise on attitude (rad) and rates (rad/s); no process noise."""
+    system = Spacecraft() if system is None else system
+    std = jnp.concatenate([jnp.full(3, attitude_std), jnp.full(3, rate_std)])[: system.n_outputs]
+    return Noise(measurement_std=std, process_std=jnp.zeros(system.n_states))

@@ -1,0 +1,202 @@
+"""Closed-loop simulation: one function, one run; batches come from `vmap` outside it."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from .._core.errors import ConfigurationError, ShapeError, shape_error
+from .._core.precision import require_x64
+from .._core.types import ScalarLike, State
+from ..systems import AbstractControlAffineSystem, FaultScenario, validate_system
+from ._integrators import RK4, AbstractIntegrator
+from ._interfaces import AbstractController, AbstractObserver, Noise
+from ._trajectory import Trajectory
+
+# Incremented each time `_simulate` is traced (a Python side effect runs only while tracing),
+# so tests can prove that new numeric values reuse the compiled program.
+_TRACE_COUNT = 0
+
+
+def _concrete(value) -> bool:
+    return not isinstance(value, jax.core.Tracer)
+
+
+def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer):
+    validate_system(system)
+    if not isinstance(controller, AbstractController):
+        raise TypeError(
+            f"controller must be an AbstractController, got {type(controller).__name__}."
+        )
+    if not isinstance(scenario, FaultScenario):
+        raise TypeError(f"scenario must be a FaultScenario, got {type(scenario).__name__}.")
+    if observer is not None and not isinstance(observer, AbstractObserver):
+        raise TypeError(f"observer must be an AbstractObserver, got {type(observer).__name__}.")
+    if (scenario.n_actuator_faults, scenario.n_sensor_faults) != (
+        system.n_actuator_faults,
+        system.n_sensor_faults,
+    ):
+        raise ShapeError(
+            f"the scenario has {scenario.n_actuator_faults} actuator and "
+            f"{scenario.n_sensor_faults} sensor channels, the system "
+            f"{system.n_actuator_faults} and {system.n_sensor_faults}."
+        )
+    if jnp.shape(x0) != (system.n_states,):
+        raise shape_error("x0", (system.n_states,), jnp.shape(x0))
+    if jnp.shape(dt) != ():
+        raise shape_error("dt", (), jnp.shape(dt))
+    if _concrete(dt) and not float(dt) > 0:
+        raise ValueError(f"dt must be a positive step in seconds, got {float(dt)}.")
+    if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive int, got {n_steps!r}.")
+    if not isinstance(save_every, int) or save_every < 1 or n_steps % save_every:
+        raise ConfigurationError(
+            f"save_every must be a positive int that divides n_steps={n_steps}, got {save_every!r}."
+        )
+    y = jax.ShapeDtypeStruct((system.n_outputs,), jnp.result_type(float))
+    t = jax.ShapeDtypeStruct((), jnp.result_type(float))
+    u_shape = jax.eval_shape(controller, t, y).shape
+    if tuple(u_shape) != (system.n_inputs,):
+        raise shape_error(f"{type(controller).__name__}(t, y)", (system.n_inputs,), u_shape)
+    if noise is not None:
+        if not isinstance(noise, Noise):
+            raise TypeError(f"noise must be a Noise, got {type(noise).__name__}.")
+        if jnp.shape(noise.measurement_std) != (system.n_outputs,):
+            raise shape_error(
+                "noise.measurement_std", (system.n_outputs,), jnp.shape(noise.measurement_std)
+            )
+        if jnp.shape(noise.process_std) != (system.n_states,):
+            raise shape_error("noise.process_std", (system.n_states,), jnp.shape(noise.process_std))
+        if key is None:
+            raise ValueError("noise needs a PRNG key: pass key=jax.random.key(seed).")
+
+
+def simulate(
+    system: AbstractControlAffineSystem,
+    controller: AbstractController,
+    scenario: FaultScenario,
+    x0: State,
+    *,
+    dt: ScalarLike,
+    n_steps: int,
+    t0: ScalarLike = 0.0,
+    noise: Noise | None = None,
+    key: jax.Array | None = None,
+    observer: AbstractObserver | None = None,
+    integrator: AbstractIntegrator = RK4(),
+    save_every: int = 1,
+    blowup: ScalarLike = 1e6,
+) -> Trajectory:
+    r"""Simulate the faulty closed loop with the sampled-data convention.
+
+    At each sample $t_k = t_0 + k\,dt$, $k = 0, \dots, n$:
+
+    1. measure $y_k = h(x_k) + E f_s(t_k) + v_k$ ($v_k$ from ``noise``);
+    2. command $u_k = k(t_k, y_k)$ (the controller);
+    3. form $f_{a,k} = (\eta(t_k) - 1)\,u_k + b(t_k)$, so the actuators deliver
+       $\eta(t_k) u_k + b(t_k)$;
+    4. hold $u_k$, $f_{a,k}$ and the process disturbance $d_k$ over $[t_k, t_k + dt)$ and
+       integrate $\dot x = f(x) + g(x)u_k + G_f(x) f_{a,k} + d_k$ with ``integrator``;
+    5. step the ``observer`` (if any) with the same $y_k$ and $u_k$.
+
+    Records every ``save_every``-th sample, $n/\text{save\_every} + 1$ in all (the first at
+    $t_0$, the last at $t_0 + n\,dt$). A state that becomes non-finite or exceeds ``blowup``
+    in absolute value marks the run as diverged (`Trajectory.diverged_step`); call
+    `Trajectory.raise_if_diverged` before using an eagerly computed result.
+
+    **Arguments:**
+
+    - ``x0``: initial state, shape (n_states,).
+    - ``dt``: step (s). Numeric values (``dt``, ``t0``, ``blowup``, gains, fault sizes) are
+      traced, so changing them does not recompile; ``n_steps`` and ``save_every`` are static.
+    - ``key``: PRNG key, required with ``noise``; split once per step.
+
+    **Raises** `ShapeError` on wrong shapes, before any work is done.
+    """
+    require_x64("mirrorfdi.simulation.simulate")
+    x0 = jnp.asarray(x0, dtype=float)
+    dt = jnp.asarray(dt, dtype=float)
+    _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer)
+    if key is None:
+        key = jax.random.key(0)  # unused without noise, but keeps one program shape
+    return _simulate(
+        system,
+        controller,
+        scenario,
+        x0,
+        dt,
+        jnp.asarray(t0, dtype=float),
+        key,
+        noise,
+        observer,
+        integrator,
+        jnp.asarray(blowup, dtype=float),
+        n_steps,
+        save_every,
+    )
+
+
+@eqx.filter_jit
+def _simulate(
+    system,
+    controller,
+    scenario,
+    x0,
+    dt,
+    t0,
+    key,
+    noise,
+    observer,
+    integrator,
+    blowup,
+    n_steps,
+    save_every,
+):
+    global _TRACE_COUNT
+    _TRACE_COUNT += 1
+    obs0 = None if observer is None else observer.init(system, t0)
+
+    def sample_and_step(carry):
+        x, obs, k, diverged, key = carry
+        if noise is not None:
+            key, k_meas, k_proc = jax.random.split(key, 3)
+        t = t0 + k * dt
+        eta, fs = scenario.eta(t), scenario.fs(t)
+        y = system.output(x, fs)
+        if noise is not None:
+            y = y + noise.measurement_std * jax.random.normal(k_meas, y.shape, y.dtype)
+        u = controller(t, y)
+        fa = system.actuator_fault_signal(u, eta, scenario.bias(t))
+        d = None
+        if noise is not None:
+            d = noise.process_std * jax.random.normal(k_proc, x.shape, x.dtype)
+        x_next = integrator.step(lambda _t, x_: system.dynamics(x_, u, fa, d), t, x, dt)
+        obs_next = None if observer is None else observer.step(system, obs, t, y, u, dt)
+        bad = ~jnp.all(jnp.isfinite(x_next)) | jnp.any(jnp.abs(x_next) > blowup)
+        diverged = jnp.where((diverged < 0) & bad, k + 1, diverged)
+        record = dict(
+            t=t,
+            x=x,
+            y=y,
+            u_cmd=u,
+            u_applied=system.applied_input(u, fa),
+            eta=eta,
+            fa=fa,
+            fs=fs,
+            observer=obs,
+        )
+        return (x_next, obs_next, k + 1, diverged, key), record
+
+    def chunk(carry, _):
+        carry, record = sample_and_step(carry)
+        carry = lax.fori_loop(0, save_every - 1, lambda _, c: sample_and_step(c)[0], carry)
+        return carry, record
+
+    diverged0 = jnp.where(jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.abs(x0) <= blowup), -1, 0)
+    carry0 = (x0, obs0, jnp.asarray(0), diverged0, key)
+    carry, records = lax.scan(chunk, carry0, None, length=n_steps // save_every)
+    diverged = carry[3]
+    # The final sample is measured like the others; the step it would integrate is discarded.
+    _, last = sample_and_step(carry)
+    records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last)
+    return Trajectory(**records, diverged_step=diverged, dt=dt)
