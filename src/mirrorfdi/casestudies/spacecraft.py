@@ -312,3 +312,49 @@ def measurement_noise(
     system = Spacecraft() if system is None else system
     std = jnp.concatenate([jnp.full(3, attitude_std), jnp.full(3, rate_std)])[: system.n_outputs]
     return Noise(measurement_std=std, process_std=jnp.zeros(system.n_states))
+
+
+def run_scenario(
+    name: str,
+    *,
+    horizon: float = HORIZON,
+    dt: float = DT,
+    noise_std: float = 0.0,
+    seed: int = 0,
+    elevation: float = DEFAULT_ELEVATION,
+    wheel_momentum: bool = False,
+):
+    """Simulate scenario ``name`` with the case-study controller, from the reference state.
+
+    ``noise_std`` is the white-noise std on attitude (rad) and rates (rad/s), drawn from
+    ``seed``. Returns a `CaseStudyRun`; raises `DivergenceError` if the run diverged.
+    """
+    from ..simulation import simulate
+    from . import CaseStudyRun
+
+    n_steps = round(horizon / dt)
+    if n_steps < 1 or abs(n_steps * dt - horizon) > 1e-9 * max(1.0, horizon):
+        raise ValueError(f"horizon {horizon} s must be a whole number of steps dt = {dt} s.")
+    system = Spacecraft(elevation=elevation, wheel_momentum=wheel_momentum)
+    controller = AttitudePD(system)
+    noise = measurement_noise(noise_std, noise_std, system=system) if noise_std > 0 else None
+    trajectory = simulate(
+        system,
+        controller,
+        scenario(name),
+        initial_state(system, controller.reference),
+        dt=dt,
+        n_steps=n_steps,
+        noise=noise,
+        key=jax.random.key(seed) if noise is not None else None,
+    ).raise_if_diverged()
+    reference = jax.vmap(controller.reference)(trajectory.t)[0]
+    return CaseStudyRun(
+        system=system,
+        trajectory=trajectory,
+        reference=jnp.asarray(reference).__array__(),
+        tracked=(0, 1, 2),
+        scale=180.0 / math.pi,
+        unit="deg",
+        input_unit="N m",
+    )

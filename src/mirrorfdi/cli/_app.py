@@ -1,0 +1,136 @@
+"""Subcommands. Each turns options into library calls and writes files; no maths here."""
+
+import enum
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from .. import __version__
+from .._core.errors import ConfigurationError, DivergenceError, ShapeError
+
+console = Console(stderr=True)
+app = typer.Typer(
+    name="mirrorfdi",
+    help="Fault detection, isolation and identification for control-affine systems.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"mirrorfdi {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Fault detection, isolation and identification for control-affine systems."""
+
+
+class SystemName(enum.StrEnum):
+    spacecraft = "spacecraft"
+
+
+class ScenarioName(enum.StrEnum):
+    nominal = "nominal"
+    A = "A"
+    B = "B"
+
+
+@app.command()
+def simulate(
+    system: SystemName = typer.Argument(..., help="Case study to simulate."),
+    scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
+    out: Path = typer.Option(..., help="Output folder (created if missing)."),
+    horizon: float = typer.Option(60.0, help="Simulated time (s)."),
+    dt: float = typer.Option(1e-3, help="Integration and sample step (s)."),
+    noise: float = typer.Option(
+        0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
+    ),
+    seed: int = typer.Option(0, help="Seed of the measurement noise."),
+    elevation_deg: float = typer.Option(35.26439, help="Wheel pyramid elevation (deg)."),
+    wheel_momentum: bool = typer.Option(False, help="Model the wheels' angular momentum."),
+) -> None:
+    """Simulate a fault scenario in closed loop; write trajectory.npz and trajectory.png."""
+    import math
+
+    from .. import casestudies
+    from ..plots import trajectory_plot
+
+    study = casestudies.get(system.value)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with console.status(
+        f"Simulating {system.value} scenario {scenario.value}: {horizon:g} s at dt = {dt:g} s "
+        "(the first run includes compilation)"
+    ):
+        run = study.run_scenario(
+            scenario.value,
+            horizon=horizon,
+            dt=dt,
+            noise_std=noise,
+            seed=seed,
+            elevation=math.radians(elevation_deg),
+            wheel_momentum=wheel_momentum,
+        )
+    wall = time.perf_counter() - start
+    traj = run.trajectory
+    arrays = traj.arrays()
+    np.savez_compressed(out / "trajectory.npz", **arrays, reference=run.reference)
+    with console.status("Drawing trajectory.png"):
+        fig = trajectory_plot(
+            traj,
+            run.system,
+            reference=run.reference,
+            tracked=run.tracked,
+            scale=run.scale,
+            unit=run.unit,
+            input_unit=run.input_unit,
+            title=f"{system.value}, scenario {scenario.value}",
+        )
+        fig.savefig(out / "trajectory.png", dpi=110)
+    error = arrays["x"][:, list(run.tracked)] - run.reference
+    summary = {
+        "system": system.value,
+        "scenario": scenario.value,
+        "horizon_s": horizon,
+        "dt_s": dt,
+        "n_samples": int(arrays["t"].size),
+        "noise_std": noise,
+        "seed": seed,
+        "elevation_deg": elevation_deg,
+        "wheel_momentum": wheel_momentum,
+        "max_abs_tracking_error": dict(
+            zip([run.system.state_names[i] for i in run.tracked], np.abs(error).max(0).tolist())
+        ),
+        "max_abs_input": float(np.abs(arrays["u_applied"]).max()),
+        "wall_s": wall,
+        "mirrorfdi_version": __version__,
+    }
+    (out / "trajectory.json").write_text(json.dumps(summary, indent=2) + "\n")
+    worst = max(summary["max_abs_tracking_error"].values())
+    console.print(
+        f"[green]wrote[/] {out / 'trajectory.npz'}, trajectory.png, trajectory.json "
+        f"({arrays['t'].size} samples, {wall:.1f} s wall; "
+        f"max tracking error {worst * run.scale:.3g} {run.unit})"
+    )
+
+
+def run() -> None:
+    """Run the app; report the library's own errors as one clear line, exit status 1."""
+    try:
+        app()
+    except (ShapeError, ConfigurationError, DivergenceError, ValueError) as err:
+        console.print(f"[red]error:[/] {err}")
+        sys.exit(1)

@@ -1,0 +1,7 @@
+"""Figures. Plot functions take result objects, compute nothing new, and return a Figure.
+
+They build `matplotlib.figure.Figure` objects directly (no pyplot), so they touch no global
+matplotlib state and work headless.
+"""
+
+from ._trajectory_plot import trajectory_plot as trajectory_plot
