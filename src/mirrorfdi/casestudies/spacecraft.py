@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.errors import ConfigurationError
+from .._core.numerics import matmul, matvec
 from .._core.types import Input, Output, Scalar, ScalarLike, State
 from ..simulation import AbstractController, Noise
 from ..systems import (
@@ -154,7 +155,7 @@ class Spacecraft(AbstractControlAffineSystem):
     # --- the model ------------------------------------------------------------------------
     def body_rates(self, x: State) -> Float[Array, " 3"]:
         """$\\omega = B(\\theta)\\dot\\theta$ (rad/s)."""
-        return euler_rate_matrix(x[:3]) @ x[3:6]
+        return matvec(euler_rate_matrix(x[:3]), x[3:6])
 
     def angular_momentum(self, x: State) -> Float[Array, " 3"]:
         """Total angular momentum in the inertial frame, $R(\\theta)(I\\omega + J_w A\\Omega)$."""
@@ -169,22 +170,25 @@ class Spacecraft(AbstractControlAffineSystem):
         return energy
 
     def _body_momentum(self, x: State) -> Float[Array, " 3"]:
-        h = self.inertia @ self.body_rates(x)
-        return h + self.wheel_inertia * self.axes @ x[6:10] if self.wheel_momentum else h
+        h = matvec(self.inertia, self.body_rates(x))
+        return h + self.wheel_inertia * matvec(self.axes, x[6:10]) if self.wheel_momentum else h
 
     def f(self, x: State) -> State:
         theta, dtheta = x[:3], x[3:6]
         # d/dt B(theta) = directional derivative of B along theta_dot.
         b, b_dot = jax.jvp(euler_rate_matrix, (theta,), (dtheta,))
-        w = b @ dtheta
-        w_dot = self.inertia_inv @ -jnp.cross(w, self._body_momentum(x))
-        ddtheta = inverse_euler_rate_matrix(theta) @ (w_dot - b_dot @ dtheta)
+        w = matvec(b, dtheta)
+        w_dot = matvec(self.inertia_inv, -jnp.cross(w, self._body_momentum(x)))
+        ddtheta = matvec(inverse_euler_rate_matrix(theta), w_dot - matvec(b_dot, dtheta))
         parts = [dtheta, ddtheta] + ([jnp.zeros(4, dtype=x.dtype)] if self.wheel_momentum else [])
         return jnp.concatenate(parts)
 
     def g(self, x: State) -> Float[Array, "n_states 4"]:
         b_inv = inverse_euler_rate_matrix(x[:3])
-        rows = [jnp.zeros((3, 4), dtype=x.dtype), b_inv @ self.inertia_inv @ self.axes]
+        rows = [
+            jnp.zeros((3, 4), dtype=x.dtype),
+            matmul(b_inv, matmul(self.inertia_inv, self.axes)),
+        ]
         if self.wheel_momentum:
             rows.append(-jnp.eye(4, dtype=x.dtype) / self.wheel_inertia)
         return jnp.concatenate(rows)
@@ -260,7 +264,7 @@ class AttitudePD(AbstractController):
     def __call__(self, t: Scalar, y: Output) -> Input:
         theta_ref, rate_ref = self.reference(t)
         torque = self.kp * (theta_ref - y[:3]) + self.kd * (rate_ref - y[3:6])
-        return jnp.clip(self.allocation @ torque, -self.max_torque, self.max_torque)
+        return jnp.clip(matvec(self.allocation, torque), -self.max_torque, self.max_torque)
 
 
 def scenario(name: str) -> FaultScenario:

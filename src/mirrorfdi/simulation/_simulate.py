@@ -156,17 +156,18 @@ def _simulate(
     _TRACE_COUNT += 1
     obs0 = None if observer is None else observer.init(system, t0)
 
+    n, p = system.n_states, system.n_outputs
+
     def sample_and_step(carry):
         x, obs, k, diverged, key = carry
         if noise is not None:
             key, k_meas, k_proc = jax.random.split(key, 3)
         t = t0 + k * dt
-        eta, fs = scenario.eta(t), scenario.fs(t)
-        y = system.output(x, fs)
+        y = system.output(x, scenario.fs(t))
         if noise is not None:
             y = y + noise.measurement_std * jax.random.normal(k_meas, y.shape, y.dtype)
         u = controller(t, y)
-        fa = system.actuator_fault_signal(u, eta, scenario.bias(t))
+        fa = system.actuator_fault_signal(u, scenario.eta(t), scenario.bias(t))
         d = None
         if noise is not None:
             d = noise.process_std * jax.random.normal(k_proc, x.shape, x.dtype)
@@ -174,17 +175,9 @@ def _simulate(
         obs_next = None if observer is None else observer.step(system, obs, t, y, u, dt)
         bad = ~jnp.all(jnp.isfinite(x_next)) | jnp.any(jnp.abs(x_next) > blowup)
         diverged = jnp.where((diverged < 0) & bad, k + 1, diverged)
-        record = dict(
-            t=t,
-            x=x,
-            y=y,
-            u_cmd=u,
-            u_applied=system.applied_input(u, fa),
-            eta=eta,
-            fa=fa,
-            fs=fs,
-            observer=obs,
-        )
+        # One concatenated record per step: on CPU every recorded array costs a separate
+        # update per step, and the fault signals are cheaper to recompute afterwards.
+        record = (jnp.concatenate([x, y, u]), obs)
         return (x_next, obs_next, k + 1, diverged, key), record
 
     def chunk(carry, _):
@@ -194,9 +187,26 @@ def _simulate(
 
     diverged0 = jnp.where(jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.abs(x0) <= blowup), -1, 0)
     carry0 = (x0, obs0, jnp.asarray(0), diverged0, key)
-    carry, records = lax.scan(chunk, carry0, None, length=n_steps // save_every)
+    n_records = n_steps // save_every
+    carry, records = lax.scan(chunk, carry0, None, length=n_records)
     diverged = carry[3]
     # The final sample is measured like the others; the step it would integrate is discarded.
     _, last = sample_and_step(carry)
-    records = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last)
-    return Trajectory(**records, diverged_step=diverged, dt=dt)
+    ((xyu, obs),) = (jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last),)
+    t = t0 + dt * (save_every * jnp.arange(n_records + 1))
+    x, y, u = xyu[:, :n], xyu[:, n : n + p], xyu[:, n + p :]
+    eta, fs = jax.vmap(scenario.eta)(t), jax.vmap(scenario.fs)(t)
+    fa = jax.vmap(system.actuator_fault_signal)(u, eta, jax.vmap(scenario.bias)(t))
+    return Trajectory(
+        t=t,
+        x=x,
+        y=y,
+        u_cmd=u,
+        u_applied=jax.vmap(system.applied_input)(u, fa),
+        eta=eta,
+        fa=fa,
+        fs=fs,
+        observer=obs,
+        diverged_step=diverged,
+        dt=dt,
+    )

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.errors import ShapeError, shape_error
+from .._core.numerics import matvec
 from .._core.types import ActuatorFault, Input, Output, SensorFault, State
 
 
@@ -73,12 +74,12 @@ class AbstractControlAffineSystem(eqx.Module):
 
     def dynamics(self, x: State, u: Input, fa: ActuatorFault, d: State | None = None) -> State:
         r"""The faulty vector field $f(x) + g(x)u + G_f(x) f_a\ (+\, d)$."""
-        dx = self.f(x) + self.g(x) @ u + self.actuator_fault_map(x) @ fa
+        dx = self.f(x) + matvec(self.g(x), u) + matvec(self.actuator_fault_map(x), fa)
         return dx if d is None else dx + d
 
     def output(self, x: State, fs: SensorFault) -> Output:
         """The measured output $h(x) + E f_s$ (noise is added by the simulator)."""
-        return self.h(x) + self.sensor_fault_matrix() @ fs
+        return self.h(x) + matvec(self.sensor_fault_matrix(), fs)
 
     def actuator_fault_signal(
         self, u: Input, eta: ActuatorFault, bias: ActuatorFault

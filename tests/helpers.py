@@ -1,0 +1,110 @@
+"""Small models with known answers, shared by the tests."""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from mirrorfdi.simulation import AbstractController, AbstractObserver
+from mirrorfdi.systems import AbstractControlAffineSystem
+
+
+class LinearSystem(AbstractControlAffineSystem):
+    """x' = A x + B u + G fa, y = C x + E fs: every answer is a matrix product."""
+
+    a: jnp.ndarray
+    b: jnp.ndarray
+    c: jnp.ndarray
+    e: jnp.ndarray
+    actuator_fault_inputs: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, a, b, c, e, actuator_fault_inputs=None):
+        self.a, self.b, self.c, self.e = (jnp.asarray(m, dtype=float) for m in (a, b, c, e))
+        m = self.b.shape[1]
+        self.actuator_fault_inputs = (
+            tuple(range(m)) if actuator_fault_inputs is None else tuple(actuator_fault_inputs)
+        )
+
+    @property
+    def n_states(self):
+        return self.a.shape[0]
+
+    @property
+    def n_inputs(self):
+        return self.b.shape[1]
+
+    @property
+    def n_outputs(self):
+        return self.c.shape[0]
+
+    @property
+    def n_sensor_faults(self):
+        return self.e.shape[1]
+
+    @property
+    def state_names(self):
+        return tuple(f"x{i}" for i in range(self.n_states))
+
+    @property
+    def input_names(self):
+        return tuple(f"u{i}" for i in range(self.n_inputs))
+
+    @property
+    def output_names(self):
+        return tuple(f"y{i}" for i in range(self.n_outputs))
+
+    @property
+    def sensor_fault_names(self):
+        return tuple(f"s{i}" for i in range(self.n_sensor_faults))
+
+    def f(self, x):
+        return self.a @ x
+
+    def g(self, x):
+        del x
+        return self.b
+
+    def h(self, x):
+        return self.c @ x
+
+    def actuator_fault_map(self, x):
+        return self.b[:, list(self.actuator_fault_inputs)]
+
+    def sensor_fault_matrix(self):
+        return self.e
+
+
+class ZeroController(AbstractController):
+    n_inputs: int = eqx.field(static=True)
+
+    def __call__(self, t, y):
+        del t
+        return jnp.zeros(self.n_inputs, dtype=y.dtype)
+
+
+class OutputFeedback(AbstractController):
+    """u = -K y."""
+
+    k: jnp.ndarray
+
+    def __call__(self, t, y):
+        del t
+        return -self.k @ y
+
+
+class ModelCopy(AbstractObserver):
+    """Integrates the fault-free model with the measured input, from a given state.
+
+    Without faults or noise and started on the plant's state it must reproduce the plant.
+    """
+
+    x_hat0: jnp.ndarray
+
+    def init(self, system, t0):
+        del system, t0
+        return self.x_hat0
+
+    def step(self, system, state, t, y, u, dt):
+        del t, y
+        from mirrorfdi.simulation import RK4
+
+        zero = jnp.zeros(system.n_actuator_faults, dtype=state.dtype)
+        return RK4().step(lambda _t, x: system.dynamics(x, u, zero), 0.0, state, dt)

@@ -1,0 +1,90 @@
+"""The command line, run in-process as a user would call it."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+from typer.testing import CliRunner
+
+from mirrorfdi.cli._app import app
+
+runner = CliRunner()
+
+
+def test_simulate_writes_the_documented_files(tmp_path):
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app, ["simulate", "spacecraft", "--scenario", "B", "--out", str(out), "--horizon", "16"]
+    )
+    assert result.exit_code == 0, result.output
+    with np.load(out / "trajectory.npz") as f:
+        data = dict(f)
+    n = 16001
+    shapes = {
+        "t": (n,),
+        "x": (n, 6),
+        "y": (n, 6),
+        "u_cmd": (n, 4),
+        "u_applied": (n, 4),
+        "eta": (n, 4),
+        "fa": (n, 4),
+        "fs": (n, 3),
+    }
+    for name, shape in shapes.items():
+        assert data[name].shape == shape, name
+    t = data["t"]
+    assert t[0] == 0.0 and t[-1] == 16.0 and np.allclose(np.diff(t), 1e-3)
+    np.testing.assert_allclose(data["fa"], (data["eta"] - 1) * data["u_cmd"], atol=1e-17)
+    np.testing.assert_allclose(data["u_applied"], data["eta"] * data["u_cmd"], atol=1e-17)
+    # roll sensor fault starts at 15 s in scenario B
+    assert np.all(data["fs"][t < 15.0] == 0) and np.abs(data["fs"][t > 15.1, 0]).max() > 0
+    assert (out / "trajectory.png").stat().st_size > 10_000
+    summary = json.loads((out / "trajectory.json").read_text())
+    assert summary["scenario"] == "B" and summary["n_samples"] == n
+
+
+def test_noise_option_changes_only_the_measurements(tmp_path):
+    args = ["simulate", "spacecraft", "--scenario", "nominal", "--horizon", "1"]
+    assert runner.invoke(app, [*args, "--out", str(tmp_path / "a")]).exit_code == 0
+    assert (
+        runner.invoke(app, [*args, "--out", str(tmp_path / "b"), "--noise", "1e-3"]).exit_code == 0
+    )
+    with (
+        np.load(tmp_path / "a" / "trajectory.npz") as fa,
+        np.load(tmp_path / "b" / "trajectory.npz") as fb,
+    ):
+        a, b = dict(fa), dict(fb)
+    np.testing.assert_array_equal(a["y"], a["x"])
+    assert 5e-4 < np.std(b["y"] - b["x"]) < 2e-3
+
+
+def test_bad_input_gives_one_clear_line(tmp_path):
+    result = runner.invoke(
+        app, ["simulate", "spacecraft", "--scenario", "C", "--out", str(tmp_path)]
+    )
+    assert result.exit_code != 0 and "scenario" in result.output
+    # An impossible horizon is reported by the console entry point as an error, not a traceback.
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mirrorfdi.cli",
+            "simulate",
+            "spacecraft",
+            "--out",
+            str(tmp_path),
+            "--horizon",
+            "0.0005",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1
+    assert "error:" in proc.stderr and "whole number of steps" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.startswith("mirrorfdi ")
