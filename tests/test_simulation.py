@@ -183,6 +183,7 @@ def test_noise_is_keyed_and_has_the_requested_std(spacecraft_setup):
 
 def test_new_numeric_values_do_not_recompile(spacecraft_setup):
     sc, system, controller, x0 = spacecraft_setup
+
     def scen(eta, amp, start):
         return FaultScenario.build(
             4,
@@ -214,6 +215,18 @@ def test_new_numeric_values_do_not_recompile(spacecraft_setup):
     )
     run(1e-3, controller, scen(0.1, 0.0, 0.0), 2e-4)
     assert simulate_module._TRACE_COUNT == before
+    # ...whereas a new static value (the number of steps) does compile again.
+    simulate(
+        system,
+        controller,
+        scen(0.5, 0.01, 0.05),
+        x0,
+        dt=1e-3,
+        n_steps=201,
+        noise=sc.measurement_noise(1e-4, 1e-4),
+        key=jax.random.key(0),
+    )
+    assert simulate_module._TRACE_COUNT == before + 1
 
 
 class Unstable(LinearSystem):

@@ -1,0 +1,165 @@
+"""`make bench`: throughput of the closed-loop simulator, into benchmarks/latest.json.
+
+Measured side by side in one process on the same machine: the plain NumPy per-step loop of
+numpy_spacecraft.py, the JAX simulator on one run, and `vmap`-ped batches of 64 and 256 runs
+of scenario B. Each timing is the best of ``--repeats`` runs after compilation (the machine
+is shared; the minimum is the least disturbed). Other benchmark sections already in the
+file are kept.
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy_spacecraft  # noqa: E402
+
+import mirrorfdi  # noqa: E402
+from mirrorfdi.casestudies import spacecraft as sc  # noqa: E402
+from mirrorfdi.simulation import simulate  # noqa: E402
+from mirrorfdi.systems import FaultScenario, sinusoid  # noqa: E402
+
+console = Console()
+
+
+def best_of(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> dict:
+    return {
+        "platform": platform.platform(),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "jax_backend": jax.default_backend(),
+        "jax_devices": [str(d) for d in jax.devices()],
+        "mirrorfdi": mirrorfdi.__version__,
+    }
+
+
+def scenario_b(roll_amplitude):
+    """Scenario B with the roll sensor amplitude as a (batchable) array."""
+    base = sc.scenario("B")
+    roll = sinusoid(roll_amplitude, 0.6 * np.pi, 15.0, 50.0)
+    return FaultScenario(base.effectiveness_loss, base.actuator_bias, (roll, *base.sensor[1:]))
+
+
+def bench_simulate(repeats: int, quick: bool) -> dict:
+    system = sc.Spacecraft()
+    controller = sc.AttitudePD(system)
+    x0 = sc.initial_state(system)
+    dt = 1e-3
+    single_horizon, batch_horizon, save_every = (10.0, 2.0, 100) if quick else (60.0, 10.0, 100)
+
+    console.print("NumPy per-step loop ...")
+    numpy_horizon = 2.0 if quick else 10.0
+    numpy_s = best_of(lambda: numpy_spacecraft.simulate(numpy_horizon, dt), max(1, repeats - 1))
+
+    def run(amp, horizon, every):
+        return simulate(
+            system,
+            controller,
+            scenario_b(amp),
+            x0,
+            dt=dt,
+            n_steps=round(horizon / dt),
+            save_every=every,
+        )
+
+    console.print("JAX single run ...")
+    start = time.perf_counter()
+    jax.block_until_ready(run(0.035, single_horizon, save_every))
+    first_s = time.perf_counter() - start
+    single_s = best_of(lambda: run(0.035, single_horizon, save_every), repeats)
+    compile_s = first_s - single_s  # the first call compiles, then runs once
+    jax.block_until_ready(run(0.035, single_horizon, 1))
+    single_full_s = best_of(lambda: run(0.035, single_horizon, 1), repeats)
+
+    batch = {}
+    for size in (64, 256):
+        console.print(f"JAX batch of {size} ...")
+        amps = jnp.linspace(0.5, 1.5, size) * 0.035
+        fn = eqx.filter_jit(eqx.filter_vmap(lambda a: run(a, batch_horizon, save_every)))
+        jax.block_until_ready(fn(amps))
+        batch[size] = best_of(lambda: fn(amps), repeats)
+
+    out = {
+        "scenario": "B",
+        "dt_s": dt,
+        "numpy_sim_s_per_s": numpy_horizon / numpy_s,
+        "single_sim_s_per_s": single_horizon / single_s,
+        "single_every_sample_sim_s_per_s": single_horizon / single_full_s,
+        "batch64_sim_s_per_s_per_run": 64 * batch_horizon / batch[64],
+        "batch256_sim_s_per_s_per_run": 256 * batch_horizon / batch[256],
+        "compile_s": compile_s,
+        "notes": (
+            f"single and batch runs record every {save_every}th sample "
+            "(single_every_sample_* records all of them, as `mirrorfdi simulate` does); "
+            f"horizons: numpy {numpy_horizon} s, single {single_horizon} s, batch "
+            f"{batch_horizon} s; best of {repeats}"
+        ),
+    }
+    out["ratio_single_vs_numpy"] = out["single_sim_s_per_s"] / out["numpy_sim_s_per_s"]
+    out["ratio_batch64_vs_single"] = out["batch64_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
+    out["ratio_batch256_vs_single"] = (
+        out["batch256_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
+    )
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/latest.json"))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="short horizons, for a smoke run")
+    args = parser.parse_args()
+
+    results = json.loads(args.out.read_text()) if args.out.exists() else {}
+    results["machine"] = machine()
+    results["simulate"] = bench_simulate(args.repeats, args.quick)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+
+    table = Table(title=f"simulate (written to {args.out})")
+    table.add_column("key")
+    table.add_column("value", justify="right")
+    for key, value in results["simulate"].items():
+        if isinstance(value, float):
+            table.add_row(key, f"{value:,.3g}")
+    console.print(table)
+
+
+if __name__ == "__main__":
+    main()
