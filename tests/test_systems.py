@@ -248,3 +248,31 @@ def test_distribution_rejects_nonsense():
         ScenarioDistribution(p_loss=1.5)
     with pytest.raises(ValueError, match="low <= high"):
         ScenarioDistribution(eta_range=(0.9, 0.2))
+
+
+def test_validation_is_cached_by_structure_but_never_hides_an_error():
+    good = LinearSystem(A, B, C, E)
+    validate_system(good)
+    validate_system(LinearSystem(A + 1.0, B, C, E))  # same structure: cached
+    for _ in range(2):  # a failing structure is never cached
+        with pytest.raises(ShapeError):
+            validate_system(WrongG(A, B, C, E))
+
+
+@pytest.mark.parametrize("name", ["linear", "spacecraft", "spacecraft-wheels", "spacecraft-p3"])
+def test_model_products_equal_the_matrices(name):
+    from mirrorfdi.casestudies import spacecraft as sc
+    from mirrorfdi.systems import check_model_products
+
+    system = {
+        "linear": lambda: LinearSystem(A, B, C, E),
+        "spacecraft": sc.Spacecraft,
+        "spacecraft-wheels": lambda: sc.Spacecraft(wheel_momentum=True, elevation=0.4),
+        "spacecraft-p3": lambda: sc.Spacecraft(outputs=3),
+    }[name]()
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x = jnp.asarray(rng.uniform(-1, 1, system.n_states))
+        u = jnp.asarray(rng.normal(size=system.n_inputs))
+        fa = jnp.asarray(rng.normal(size=system.n_actuator_faults))
+        check_model_products(system, x, u, fa)

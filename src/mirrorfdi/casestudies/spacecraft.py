@@ -76,6 +76,25 @@ def inverse_euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     return jnp.array([[one, sp * tt, cp * tt], [zero, cp, -sp], [zero, sp * sec, cp * sec]])
 
 
+def _inverse_kinematics(sp, cp, st, ct, v):
+    """$B(\\theta)^{-1} v$ on components, from the sines and cosines of roll and pitch."""
+    tt, sec = st / ct, 1.0 / ct
+    return (
+        v[0] + sp * tt * v[1] + cp * tt * v[2],
+        cp * v[1] - sp * v[2],
+        sp * sec * v[1] + cp * sec * v[2],
+    )
+
+
+def _mv(m, v):
+    """``m @ v`` for a small array ``m`` and a tuple of scalar components ``v``."""
+    return tuple(sum(m[i, j] * v[j] for j in range(len(v))) for i in range(m.shape[0]))
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 def rotation_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     r"""Body-to-inertial rotation $R = R_z(\psi) R_y(\vartheta) R_x(\varphi)$ (3-2-1)."""
     phi, th, psi = theta[0], theta[1], theta[2]
@@ -173,14 +192,29 @@ class Spacecraft(AbstractControlAffineSystem):
         h = matvec(self.inertia, self.body_rates(x))
         return h + self.wheel_inertia * matvec(self.axes, x[6:10]) if self.wheel_momentum else h
 
+    # The vector field is written on scalar components on purpose: every intermediate is
+    # then a scalar per run (one contiguous array under `vmap`), where small per-run
+    # matrices cost XLA on CPU 3x more time (measured). `euler_rate_matrix` and the tests
+    # keep the matrix form as the reference.
     def f(self, x: State) -> State:
-        theta, dtheta = x[:3], x[3:6]
-        # d/dt B(theta) = directional derivative of B along theta_dot.
-        b, b_dot = jax.jvp(euler_rate_matrix, (theta,), (dtheta,))
-        w = matvec(b, dtheta)
-        w_dot = matvec(self.inertia_inv, -jnp.cross(w, self._body_momentum(x)))
-        ddtheta = matvec(inverse_euler_rate_matrix(theta), w_dot - matvec(b_dot, dtheta))
-        parts = [dtheta, ddtheta] + ([jnp.zeros(4, dtype=x.dtype)] if self.wheel_momentum else [])
+        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
+        dphi, dth, dpsi = x[3], x[4], x[5]
+        # omega = B(theta) theta_dot, and (d/dt B(theta)) theta_dot
+        w = (dphi - st * dpsi, cp * dth + sp * ct * dpsi, -sp * dth + cp * ct * dpsi)
+        b_dot = (
+            -ct * dth * dpsi,
+            -sp * dphi * dth + (cp * ct * dphi - sp * st * dth) * dpsi,
+            -cp * dphi * dth - (sp * ct * dphi + cp * st * dth) * dpsi,
+        )
+        h = _mv(self.inertia, w)
+        if self.wheel_momentum:
+            hw = _mv(self.axes, tuple(x[6:10]))
+            h = tuple(h[i] + self.wheel_inertia * hw[i] for i in range(3))
+        w_dot = _mv(self.inertia_inv, tuple(-c for c in _cross(w, h)))
+        v = tuple(w_dot[i] - b_dot[i] for i in range(3))
+        parts = [x[3:6], jnp.stack(_inverse_kinematics(sp, cp, st, ct, v))]
+        if self.wheel_momentum:
+            parts.append(jnp.zeros(4, dtype=x.dtype))
         return jnp.concatenate(parts)
 
     def g(self, x: State) -> Float[Array, "n_states 4"]:
@@ -192,6 +226,18 @@ class Spacecraft(AbstractControlAffineSystem):
         if self.wheel_momentum:
             rows.append(-jnp.eye(4, dtype=x.dtype) / self.wheel_inertia)
         return jnp.concatenate(rows)
+
+    def input_field(self, x: State, u: Input) -> State:
+        # g(x) u = (0, B^-1 I^-1 A u, -u / J_w) without forming g(x).
+        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
+        accel = _mv(self.inertia_inv, _mv(self.axes, tuple(u[k] for k in range(4))))
+        parts = [jnp.zeros(3, dtype=x.dtype), jnp.stack(_inverse_kinematics(sp, cp, st, ct, accel))]
+        if self.wheel_momentum:
+            parts.append(-u / self.wheel_inertia)
+        return jnp.concatenate(parts)
+
+    def actuator_fault_field(self, x: State, fa: Input) -> State:
+        return self.input_field(x, fa)  # Gf = g
 
     def h(self, x: State) -> Output:
         return x[: self.n_outputs]

@@ -9,6 +9,7 @@ from .._core.errors import ConfigurationError, ShapeError, shape_error
 from .._core.precision import require_x64
 from .._core.types import ScalarLike, State
 from ..systems import AbstractControlAffineSystem, FaultScenario, validate_system
+from ..systems._base import structure_signature
 from ._integrators import RK4, AbstractIntegrator
 from ._interfaces import AbstractController, AbstractObserver, Noise
 from ._trajectory import Trajectory
@@ -20,6 +21,29 @@ _TRACE_COUNT = 0
 
 def _concrete(value) -> bool:
     return not isinstance(value, jax.core.Tracer)
+
+
+# Output shapes of controllers by structure: tracing one costs milliseconds per call.
+_CONTROLLER_SHAPES: dict = {}
+
+
+def _controller_output_shape(controller, n_outputs: int) -> tuple:
+    """Shape of ``controller(t, y)``, traced once per controller structure."""
+    key = (structure_signature(controller), n_outputs)
+    try:
+        return _CONTROLLER_SHAPES[key]
+    except TypeError:  # an unhashable static field: trace every time
+        key = None
+    except KeyError:
+        pass
+    y = jax.ShapeDtypeStruct((n_outputs,), jnp.result_type(float))
+    t = jax.ShapeDtypeStruct((), jnp.result_type(float))
+    shape = tuple(jax.eval_shape(controller, t, y).shape)
+    if key is not None:
+        if len(_CONTROLLER_SHAPES) > 1024:
+            _CONTROLLER_SHAPES.clear()
+        _CONTROLLER_SHAPES[key] = shape
+    return shape
 
 
 def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer):
@@ -53,9 +77,7 @@ def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, 
         raise ConfigurationError(
             f"save_every must be a positive int that divides n_steps={n_steps}, got {save_every!r}."
         )
-    y = jax.ShapeDtypeStruct((system.n_outputs,), jnp.result_type(float))
-    t = jax.ShapeDtypeStruct((), jnp.result_type(float))
-    u_shape = jax.eval_shape(controller, t, y).shape
+    u_shape = _controller_output_shape(controller, system.n_outputs)
     if tuple(u_shape) != (system.n_inputs,):
         raise shape_error(f"{type(controller).__name__}(t, y)", (system.n_inputs,), u_shape)
     if noise is not None:

@@ -1,7 +1,7 @@
 """Models: the control-affine system class and the faults that act on it."""
 
 from ._base import AbstractControlAffineSystem as AbstractControlAffineSystem
-from ._base import check_vector as check_vector
+from ._base import check_model_products as check_model_products
 from ._base import validate_system as validate_system
 from ._faults import AbstractProfile as AbstractProfile
 from ._faults import FaultProfile as FaultProfile

@@ -72,9 +72,19 @@ class AbstractControlAffineSystem(eqx.Module):
         """Channel names: the names of the inputs the channels act on."""
         return tuple(self.input_names[k] for k in self.actuator_fault_inputs)
 
+    def input_field(self, x: State, u: Input) -> State:
+        r"""$g(x)\,u$. A model may override it with a closed form that never builds $g(x)$,
+        for speed only: `check_model_products` must hold (the tests check every shipped model).
+        """
+        return matvec(self.g(x), u)
+
+    def actuator_fault_field(self, x: State, fa: ActuatorFault) -> State:
+        r"""$G_f(x)\,f_a$; overridable for speed under the same rule as `input_field`."""
+        return matvec(self.actuator_fault_map(x), fa)
+
     def dynamics(self, x: State, u: Input, fa: ActuatorFault, d: State | None = None) -> State:
         r"""The faulty vector field $f(x) + g(x)u + G_f(x) f_a\ (+\, d)$."""
-        dx = self.f(x) + matvec(self.g(x), u) + matvec(self.actuator_fault_map(x), fa)
+        dx = self.f(x) + self.input_field(x, u) + self.actuator_fault_field(x, fa)
         return dx if d is None else dx + d
 
     def output(self, x: State, fs: SensorFault) -> Output:
@@ -99,14 +109,45 @@ def _names_ok(what: str, names: tuple[str, ...], expected: int) -> None:
         raise ShapeError(f"{what} must list {expected} names, got {len(names)}: {names!r}.")
 
 
+def structure_signature(tree) -> tuple:
+    """A hashable key for what decides traced shapes: the pytree structure (static fields
+    included) and every array leaf's shape and dtype; other leaves count by identity."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, tuple(
+        (tuple(leaf.shape), str(leaf.dtype)) if hasattr(leaf, "dtype") else ("id", id(leaf))
+        for leaf in leaves
+    )
+
+
+# Signatures of systems that passed `validate_system`: tracing the model functions costs
+# milliseconds, which adds up when a Monte-Carlo loop calls `simulate` many times.
+_VALIDATED: set = set()
+
+
 def validate_system(system: AbstractControlAffineSystem) -> None:
-    """Check once that every model function returns the shape its dimensions promise.
+    """Check that every model function returns the shape its dimensions promise.
 
     Raises `ShapeError` naming the function, the expected and the actual shape. Uses
-    `jax.eval_shape`, so nothing is computed.
+    `jax.eval_shape`, so nothing is computed; a system of an already validated structure is
+    not traced again.
     """
     if not isinstance(system, AbstractControlAffineSystem):
         raise TypeError(f"expected an AbstractControlAffineSystem, got {type(system).__name__}.")
+    try:
+        key = structure_signature(system)
+        hash(key)
+    except TypeError:  # an unhashable static field: validate every time
+        key = None
+    if key is not None and key in _VALIDATED:
+        return
+    _validate_system(system)
+    if key is not None:
+        if len(_VALIDATED) > 1024:
+            _VALIDATED.clear()
+        _VALIDATED.add(key)
+
+
+def _validate_system(system: AbstractControlAffineSystem) -> None:
     n, m, p = system.n_states, system.n_inputs, system.n_outputs
     qa, qs = system.n_actuator_faults, system.n_sensor_faults
     idx = system.actuator_fault_inputs
@@ -143,9 +184,27 @@ def validate_system(system: AbstractControlAffineSystem) -> None:
         raise shape_error(f"{type(system).__name__}.sensor_fault_matrix()", (p, qs), e_shape)
 
 
-def check_vector(what: str, value, size: int) -> jax.Array:
-    """Return ``value`` as an array of shape (size,), or raise `ShapeError` naming ``what``."""
-    arr = jnp.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        raise shape_error(what, (size,), arr.shape)
-    return arr
+def check_model_products(
+    system: AbstractControlAffineSystem,
+    x: State,
+    u: Input,
+    fa: ActuatorFault,
+    *,
+    rtol: float = 1e-12,
+    atol: float = 1e-14,
+) -> None:
+    """Raise `AssertionError` unless `input_field` and `actuator_fault_field` equal the
+    matrix products $g(x)u$ and $G_f(x)f_a$ at the given point (for models that override
+    them)."""
+    import numpy as np
+
+    np.testing.assert_allclose(
+        system.input_field(x, u), system.g(x) @ u, rtol=rtol, atol=atol, err_msg="g(x) u"
+    )
+    np.testing.assert_allclose(
+        system.actuator_fault_field(x, fa),
+        system.actuator_fault_map(x) @ fa,
+        rtol=rtol,
+        atol=atol,
+        err_msg="Gf(x) fa",
+    )
