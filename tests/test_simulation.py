@@ -355,3 +355,18 @@ def test_importing_mirrorfdi_changes_no_jax_setting():
 
 def test_step_and_bias_helpers_are_not_confused():
     assert float(step(1.0, 0.0, 1.0)(0.5)) == float(bias(1.0, 0.0, 1.0)(0.5)) == 1.0
+
+
+def test_vmap_over_step_size_and_gains(spacecraft_setup):
+    sc, system, controller, x0 = spacecraft_setup
+    dts = jnp.array([1e-3, 2e-3])
+    kps = jnp.array([[22.5, 18.0, 15.0], [10.0, 10.0, 10.0]])
+
+    def run(dt, kp):
+        ctrl = eqx.tree_at(lambda c: c.kp, controller, kp)
+        return simulate(system, ctrl, sc.scenario("A"), x0, dt=dt, n_steps=500)
+
+    batch = jax.vmap(run)(dts, kps)
+    for i in range(2):
+        np.testing.assert_allclose(batch.x[i], run(float(dts[i]), kps[i]).x, rtol=1e-12)
+    np.testing.assert_allclose(batch.t[:, -1], [0.5, 1.0])

@@ -106,7 +106,12 @@ def rotation_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
 
 
 class Spacecraft(AbstractControlAffineSystem):
-    """The rigid spacecraft of the module docstring. Parameters are arrays (no recompiles)."""
+    """The rigid spacecraft of the module docstring. Parameters are arrays (no recompiles).
+
+    ``inertia_inv`` is derived from ``inertia`` when the model is built: for another inertia
+    (model mismatch, say) build a new `Spacecraft(inertia=...)` rather than replacing the
+    field with `eqx.tree_at`.
+    """
 
     inertia: Float[Array, "3 3"]
     inertia_inv: Float[Array, "3 3"]

@@ -19,8 +19,12 @@ from ._trajectory import Trajectory
 _TRACE_COUNT = 0
 
 
-def _concrete(value) -> bool:
-    return not isinstance(value, jax.core.Tracer)
+def _concrete_float(value) -> float | None:
+    """``float(value)``, or ``None`` when it is traced (under an outer jit or vmap)."""
+    try:
+        return float(value)
+    except jax.errors.ConcretizationTypeError:
+        return None
 
 
 # Output shapes of controllers by structure: tracing one costs milliseconds per call.
@@ -69,8 +73,9 @@ def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, 
         raise shape_error("x0", (system.n_states,), jnp.shape(x0))
     if jnp.shape(dt) != ():
         raise shape_error("dt", (), jnp.shape(dt))
-    if _concrete(dt) and not float(dt) > 0:
-        raise ValueError(f"dt must be a positive step in seconds, got {float(dt)}.")
+    dt_value = _concrete_float(dt)
+    if dt_value is not None and not dt_value > 0:
+        raise ValueError(f"dt must be a positive step in seconds, got {dt_value}.")
     if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
         raise ValueError(f"n_steps must be a positive int, got {n_steps!r}.")
     if not isinstance(save_every, int) or save_every < 1 or n_steps % save_every:
@@ -114,7 +119,7 @@ def simulate(
     At each sample $t_k = t_0 + k\,dt$, $k = 0, \dots, n$:
 
     1. measure $y_k = h(x_k) + E f_s(t_k) + v_k$ ($v_k$ from ``noise``);
-    2. command $u_k = k(t_k, y_k)$ (the controller);
+    2. command $u_k$ = ``controller(t_k, y_k)``;
     3. form $f_{a,k} = (\eta(t_k) - 1)\,u_k + b(t_k)$, so the actuators deliver
        $\eta(t_k) u_k + b(t_k)$;
     4. hold $u_k$, $f_{a,k}$ and the process disturbance $d_k$ over $[t_k, t_k + dt)$ and
@@ -214,7 +219,7 @@ def _simulate(
     diverged = carry[3]
     # The final sample is measured like the others; the step it would integrate is discarded.
     _, last = sample_and_step(carry)
-    ((xyu, obs),) = (jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last),)
+    xyu, obs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last)
     t = t0 + dt * (save_every * jnp.arange(n_records + 1))
     x, y, u = xyu[:, :n], xyu[:, n : n + p], xyu[:, n + p :]
     eta, fs = jax.vmap(scenario.eta)(t), jax.vmap(scenario.fs)(t)
