@@ -88,3 +88,25 @@ def test_bad_input_gives_one_clear_line(tmp_path):
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("mirrorfdi ")
+
+
+def test_isolability_writes_json_markdown_and_figures(tmp_path):
+    import json as _json
+
+    out = tmp_path / "iso"
+    result = runner.invoke(
+        app, ["isolability", "spacecraft", "--order", "1", "--outputs", "3", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    data = _json.loads((out / "isolability.json").read_text())
+    assert data["order"] == 1 and data["outputs"] == 3 and data["n_samples"] == 601
+    # attitude-only outputs at order 1: no actuator signature yet (relative degree 2)
+    for k in ("a1", "a2", "a3", "a4"):
+        assert data["channels"][k]["defined"] is False
+    for k in ("s1", "s2", "s3"):
+        assert {"min_deg", "median_deg", "max_deg", "frac_isolable"} <= set(data["channels"][k])
+    assert data["ranks"]["C_R"] == {"min": 6, "max": 6}
+    assert data["relative_degree"] == {"roll": 2, "pitch": 2, "yaw": 2}
+    assert (out / "isolability.md").read_text().startswith("Isolability, order R = 1")
+    for png in ("angles.png", "pairwise.png"):
+        assert (out / png).stat().st_size > 10_000

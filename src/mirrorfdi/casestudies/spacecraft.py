@@ -413,3 +413,28 @@ def run_scenario(
         unit="deg",
         input_unit="N m",
     )
+
+
+def nominal_samples(*, sample_step: float = 0.1, horizon: float = HORIZON, dt: float = DT):
+    """The fault-free closed loop sampled every ``sample_step`` s: the operating points of
+    the isolability analysis (simulated at ``dt``, recorded every ``sample_step``)."""
+    from ..simulation import simulate
+
+    every = round(sample_step / dt)
+    n_steps = round(horizon / dt)
+    if every < 1 or abs(every * dt - sample_step) > 1e-12 or n_steps % every:
+        raise ValueError(
+            f"sample_step {sample_step} s must be a whole number of steps dt = {dt} s that "
+            f"divides the horizon {horizon} s."
+        )
+    system = Spacecraft()
+    controller = AttitudePD(system)
+    return simulate(
+        system,
+        controller,
+        scenario("nominal"),
+        initial_state(system, controller.reference),
+        dt=dt,
+        n_steps=n_steps,
+        save_every=every,
+    ).raise_if_diverged()

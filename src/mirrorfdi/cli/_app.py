@@ -127,6 +127,62 @@ def simulate(
     )
 
 
+class Variant(enum.StrEnum):
+    paper = "paper"
+    decoupled = "decoupled"
+
+
+@app.command()
+def isolability(
+    system: SystemName = typer.Argument(..., help="Case study to analyse."),
+    order: int | None = typer.Option(
+        None, help="Order R of the output differential map (default: max relative degree)."
+    ),
+    outputs: int = typer.Option(6, help="Measured outputs: 6 (attitude and rates) or 3."),
+    variant: Variant = typer.Option(Variant.paper, help="Residue subspaces: paper or decoupled."),
+    out: Path = typer.Option(..., help="Output folder (created if missing)."),
+    tol: float = typer.Option(1e-6, help="Angle (rad) below which a channel is not isolable."),
+) -> None:
+    """Principal-angle isolability along the nominal trajectory (every 0.1 s over 60 s)."""
+    from .. import geometry
+    from ..casestudies import spacecraft
+    from ..plots import isolability_angles_plot, pairwise_angles_plot
+
+    if system is not SystemName.spacecraft:  # pragma: no cover - one case study so far
+        raise ValueError(f"no isolability set-up for {system.value!r}.")
+    analysed = spacecraft.Spacecraft(outputs=outputs)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with console.status("Simulating the nominal trajectory"):
+        traj = spacecraft.nominal_samples(sample_step=0.1)
+    degrees = geometry.relative_degree(analysed, traj.x[0])
+    order = geometry.default_order(degrees) if order is None else order
+    if order < 0:
+        raise ValueError(f"order must be >= 0, got {order}.")
+    with console.status(
+        f"Analysing {traj.t.size} samples at order R = {order} ({variant.value} variant)"
+    ):
+        report = geometry.isolability_along(
+            analysed, traj.t, traj.x, traj.u_cmd, order=order, variant=variant.value, tol=tol
+        )
+    data = report.to_json()
+    data.update(
+        system=system.value,
+        outputs=outputs,
+        relative_degree=dict(zip(analysed.output_names, degrees)),
+        wall_s=time.perf_counter() - start,
+        mirrorfdi_version=__version__,
+    )
+    (out / "isolability.json").write_text(json.dumps(data, indent=2) + "\n")
+    (out / "isolability.md").write_text(report.markdown())
+    isolability_angles_plot(report).savefig(out / "angles.png", dpi=110)
+    pairwise_angles_plot(report).savefig(out / "pairwise.png", dpi=110)
+    console.print(report.markdown())
+    console.print(
+        f"[green]wrote[/] {out}/isolability.json, isolability.md, angles.png, pairwise.png"
+    )
+
+
 def run() -> None:
     """Run the app; report the library's own errors as one clear line, exit status 1."""
     try:

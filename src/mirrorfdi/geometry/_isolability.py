@@ -165,10 +165,8 @@ class IsolabilityReport:
         (pairwise angle's ``quantile`` over time above ``threshold``, default ``tol``); the
         diagonal is 1 for a defined channel."""
         threshold = self.tol if threshold is None else threshold
-        with np.errstate(invalid="ignore"):
-            low = np.nanquantile(
-                np.where(np.isnan(self.pairwise), np.inf, self.pairwise), quantile, axis=0
-            )
+        # NaN (diagonal, undefined channel) counts as "not told apart".
+        low = np.quantile(np.where(np.isnan(self.pairwise), -1.0, self.pairwise), quantile, axis=0)
         matrix = (low > threshold).astype(int)
         np.fill_diagonal(matrix, self.defined.any(0).astype(int))
         return matrix
