@@ -110,3 +110,32 @@ def test_isolability_writes_json_markdown_and_figures(tmp_path):
     assert (out / "isolability.md").read_text().startswith("Isolability, order R = 1")
     for png in ("angles.png", "pairwise.png"):
         assert (out / png).stat().st_size > 10_000
+
+
+def test_windowed_isolability_writes_windowed_json(tmp_path):
+    import json as _json
+
+    out = tmp_path / "win"
+    result = runner.invoke(
+        app,
+        [
+            "isolability",
+            "spacecraft",
+            "--window",
+            "1",
+            "--t0",
+            "10",
+            "--loop",
+            "closed",
+            "--noise",
+            "1e-4",
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    data = _json.loads((out / "windowed.json").read_text())
+    assert set(data["parameters"]) == {"eta1", "eta2", "eta3", "eta4", "b_roll", "b_pitch", "b_yaw"}
+    for p in data["parameters"].values():
+        assert {"angle_deg", "crlb_std", "crlb_std_single"} <= set(p)
+    assert data["rank"] == 7 and data["n_samples"] == 101 and data["condition_number"] > 1

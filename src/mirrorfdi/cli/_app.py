@@ -127,6 +127,11 @@ def simulate(
     )
 
 
+class Loop(enum.StrEnum):
+    open = "open"
+    closed = "closed"
+
+
 class Variant(enum.StrEnum):
     paper = "paper"
     decoupled = "decoupled"
@@ -142,8 +147,17 @@ def isolability(
     variant: Variant = typer.Option(Variant.paper, help="Residue subspaces: paper or decoupled."),
     out: Path = typer.Option(..., help="Output folder (created if missing)."),
     tol: float = typer.Option(1e-6, help="Angle (rad) below which a channel is not isolable."),
+    window: float | None = typer.Option(
+        None, help="Run the windowed test over a window of this length (s) instead."
+    ),
+    t0: float = typer.Option(20.0, help="Start of the window (s)."),
+    loop: Loop = typer.Option(Loop.open, help="Window: inputs replayed (open) or fed back."),
+    noise: float = typer.Option(
+        1e-4, help="Window: white-noise std per sample on every output, for the Cramér–Rao bounds."
+    ),
 ) -> None:
-    """Principal-angle isolability along the nominal trajectory (every 0.1 s over 60 s)."""
+    """Principal-angle isolability along the nominal trajectory (every 0.1 s over 60 s), or
+    over a window of output samples (every 0.01 s) with --window."""
     from .. import geometry
     from ..casestudies import spacecraft
     from ..plots import isolability_angles_plot, pairwise_angles_plot
@@ -153,6 +167,44 @@ def isolability(
     analysed = spacecraft.Spacecraft(outputs=outputs)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
+    if window is not None:
+        with console.status(f"Simulating the nominal trajectory up to {t0 + window:g} s"):
+            nominal = spacecraft.nominal_samples(sample_step=spacecraft.DT, horizon=t0 + window + 1)
+        with console.status(
+            f"Sensitivities over [{t0:g}, {t0 + window:g}] s ({loop.value} loop, "
+            f"{variant.value} variant)"
+        ):
+            result = geometry.windowed_isolability(
+                analysed,
+                spacecraft.AttitudePD(spacecraft.Spacecraft()),
+                nominal,
+                t0=t0,
+                window=window,
+                loop=loop.value,
+                variant=variant.value,
+                noise_std=noise,
+            )
+        data = result.to_json()
+        data.update(
+            system=system.value,
+            outputs=outputs,
+            wall_s=time.perf_counter() - start,
+            mirrorfdi_version=__version__,
+        )
+        (out / "windowed.json").write_text(json.dumps(data, indent=2) + "\n")
+        def fmt(v):
+            return "not identifiable" if v is None else f"{v:.3g}"
+
+        for name, p in data["parameters"].items():
+            console.print(
+                f"{name:>8}: angle {p['angle_deg']:9.4g} deg, CRLB std {fmt(p['crlb_std'])} "
+                f"(alone: {fmt(p['crlb_std_single'])})"
+            )
+        console.print(
+            f"rank {data['rank']}, condition number {fmt(data['condition_number'])}; "
+            f"[green]wrote[/] {out}/windowed.json"
+        )
+        return
     with console.status("Simulating the nominal trajectory"):
         traj = spacecraft.nominal_samples(sample_step=0.1)
     degrees = geometry.relative_degree(analysed, traj.x[0])

@@ -25,3 +25,7 @@ from ._subspaces import orthonormal_basis as orthonormal_basis
 from ._subspaces import residual_matrix as residual_matrix
 from ._subspaces import span as span
 from ._subspaces import verify_residual_matrix as verify_residual_matrix
+from ._windowed import WindowedIsolability as WindowedIsolability
+from ._windowed import fault_parameter_names as fault_parameter_names
+from ._windowed import window_sensitivities as window_sensitivities
+from ._windowed import windowed_isolability as windowed_isolability
