@@ -139,6 +139,59 @@ def bench_simulate(repeats: int, quick: bool) -> dict:
     return out
 
 
+def bench_isolability(repeats: int, quick: bool) -> dict:
+    """Jacobians of the order-3 output map per trajectory sample: JAX (jit + vmap) against
+    the SymPy-lambdified map evaluated sample by sample, on the nominal trajectory."""
+    import sympy_spacecraft
+
+    from mirrorfdi import geometry
+
+    order = 3
+    system = sc.Spacecraft()
+    traj = sc.nominal_samples(sample_step=0.1, horizon=10.0 if quick else 60.0)
+    xs, us = traj.x, traj.u_cmd
+    n = int(xs.shape[0])
+    console.print(f"isolability: SymPy derivation of the order-{order} map ...")
+    start = time.perf_counter()
+    c_fun, fa_fun = sympy_spacecraft.output_map(order, outputs=6)
+    derive_s = time.perf_counter() - start
+    xs_np, us_np = np.asarray(xs), np.asarray(us)
+    sympy_s = best_of(lambda: sympy_spacecraft.evaluate(c_fun, fa_fun, xs_np, us_np), repeats)
+
+    console.print("isolability: JAX Jacobians and full analysis ...")
+    jac = jax.jit(jax.vmap(lambda x, u: geometry.output_jacobians(system, x, u, order=order)))
+    start = time.perf_counter()
+    jax.block_until_ready(jac(xs, us))
+    jac_compile_s = time.perf_counter() - start
+    jax_s = best_of(lambda: jac(xs, us), repeats)
+    c_ref, fa_ref = sympy_spacecraft.evaluate(c_fun, fa_fun, xs_np, us_np)
+    c_jax, fa_jax, _ = jac(xs, us)
+    agreement = max(
+        float(np.abs(np.asarray(c_jax) - c_ref).max() / np.abs(c_ref).max()),
+        float(np.abs(np.asarray(fa_jax) - fa_ref).max() / np.abs(fa_ref).max()),
+    )
+    geometry.isolability_along(system, traj.t, xs, us, order=order)  # compile
+    full_s = best_of(
+        lambda: geometry.isolability_along(system, traj.t, xs, us, order=order).angles, repeats
+    )
+    return {
+        "order": order,
+        "outputs": 6,
+        "n_samples": n,
+        "jax_us_per_sample": 1e6 * jax_s / n,
+        "sympy_us_per_sample": 1e6 * sympy_s / n,
+        "ratio_sympy_vs_jax": sympy_s / jax_s,
+        "jax_full_analysis_us_per_sample": 1e6 * full_s / n,
+        "jax_compile_s": jac_compile_s,
+        "sympy_derive_s": derive_s,
+        "max_relative_difference": agreement,
+        "notes": (
+            "Jacobians C_R and F_a of the order-3 output map (p = 6) at each nominal sample; "
+            "full analysis = Jacobians, residue bases and every angle (paper variant)"
+        ),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/latest.json"))
@@ -149,16 +202,18 @@ def main() -> None:
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     results["machine"] = machine()
     results["simulate"] = bench_simulate(args.repeats, args.quick)
+    results["isolability"] = bench_isolability(args.repeats, args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
 
-    table = Table(title=f"simulate (written to {args.out})")
-    table.add_column("key")
-    table.add_column("value", justify="right")
-    for key, value in results["simulate"].items():
-        if isinstance(value, float):
-            table.add_row(key, f"{value:,.3g}")
-    console.print(table)
+    for section in ("simulate", "isolability"):
+        table = Table(title=f"{section} (written to {args.out})")
+        table.add_column("key")
+        table.add_column("value", justify="right")
+        for key, value in results[section].items():
+            if isinstance(value, float):
+                table.add_row(key, f"{value:,.3g}")
+        console.print(table)
 
 
 if __name__ == "__main__":

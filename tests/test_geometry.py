@@ -344,3 +344,17 @@ def test_analysis_is_jit_and_vmap_consistent(nominal_samples):
     rep = geo.isolability_along(system, tr.t, tr.x, tr.u_cmd, order=2, variant="decoupled")
     one = geo.isolability_at(system, tr.x[7], tr.u_cmd[7], order=2, variant="decoupled")
     np.testing.assert_allclose(rep.angles[7], one.angles, rtol=1e-9, atol=1e-15)
+
+
+def test_spacecraft_third_order_map_matches_sympy():
+    import sympy_spacecraft
+
+    c_fun, fa_fun = sympy_spacecraft.output_map(3, outputs=6)
+    rng = np.random.default_rng(11)
+    xs, us = rng.uniform(-0.5, 0.5, (4, 6)), rng.uniform(-0.1, 0.1, (4, 4))
+    c_ref, fa_ref = sympy_spacecraft.evaluate(c_fun, fa_fun, xs, us)
+    system = sc.Spacecraft()
+    for k in range(4):
+        c, fa, _ = geo.output_jacobians(system, jnp.asarray(xs[k]), jnp.asarray(us[k]), order=3)
+        np.testing.assert_allclose(c, c_ref[k], rtol=1e-9, atol=1e-9 * np.abs(c_ref[k]).max())
+        np.testing.assert_allclose(fa, fa_ref[k], rtol=1e-9, atol=1e-9 * np.abs(fa_ref[k]).max())

@@ -192,6 +192,7 @@ def isolability(
             mirrorfdi_version=__version__,
         )
         (out / "windowed.json").write_text(json.dumps(data, indent=2) + "\n")
+
         def fmt(v):
             return "not identifiable" if v is None else f"{v:.3g}"
 

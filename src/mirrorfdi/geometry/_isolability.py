@@ -251,8 +251,7 @@ def isolability_along(
             f"xs and us must have shapes (N, {system.n_states}) and (N, {system.n_inputs}), got "
             f"{xs.shape} and {us.shape}."
         )
-    at = _batched(system, order, variant, input_derivatives is not None, order_scale is not None)
-    result = at(system, xs, us, input_derivatives, order_scale, rtol)
+    result = _along(system, xs, us, input_derivatives, order_scale, rtol, order, variant)
     qa = system.n_actuator_faults
     names = tuple(f"a{i + 1}" for i in range(qa)) + tuple(
         f"s{j + 1}" for j in range(system.n_sensor_faults)
@@ -274,28 +273,25 @@ def isolability_along(
     )
 
 
-def _batched(system, order, variant, with_derivatives, with_scale):
-    del system, with_derivatives, with_scale  # part of the cache key of the jit only
+@eqx.filter_jit
+def _along(system, xs, us, input_derivatives, order_scale, rtol, order, variant):
+    # order, variant and rtol are Python values, hence static: one compilation per choice,
+    # reused by every later call on a system of the same structure.
+    def one(x, u, ud):
+        return isolability_at(
+            system,
+            x,
+            u,
+            order=order,
+            variant=variant,
+            input_derivatives=ud,
+            order_scale=order_scale,
+            rtol=rtol,
+        )
 
-    @eqx.filter_jit
-    def run(system, xs, us, input_derivatives, order_scale, rtol):
-        def one(x, u, ud):
-            return isolability_at(
-                system,
-                x,
-                u,
-                order=order,
-                variant=variant,
-                input_derivatives=ud,
-                order_scale=order_scale,
-                rtol=rtol,
-            )
-
-        if input_derivatives is None:
-            return jax.vmap(lambda x, u: one(x, u, None))(xs, us)
-        return jax.vmap(one)(xs, us, input_derivatives)
-
-    return run
+    if input_derivatives is None:
+        return jax.vmap(lambda x, u: one(x, u, None))(xs, us)
+    return jax.vmap(one)(xs, us, input_derivatives)
 
 
 def robust_lower_bound(report: IsolabilityReport, quantile: float = 0.0) -> np.ndarray:
