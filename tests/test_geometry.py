@@ -358,3 +358,31 @@ def test_spacecraft_third_order_map_matches_sympy():
         c, fa, _ = geo.output_jacobians(system, jnp.asarray(xs[k]), jnp.asarray(us[k]), order=3)
         np.testing.assert_allclose(c, c_ref[k], rtol=1e-9, atol=1e-9 * np.abs(c_ref[k]).max())
         np.testing.assert_allclose(fa, fa_ref[k], rtol=1e-9, atol=1e-9 * np.abs(fa_ref[k]).max())
+
+
+def test_input_derivatives_from_samples_and_their_use_along_a_trajectory():
+    t = np.linspace(0.0, 10.0, 1001)
+    u = np.stack([np.sin(t), np.cos(2 * t)], axis=1)
+    d = np.asarray(geo.input_derivatives_from_samples(t, u, 2))
+    inner = slice(5, -5)
+    # second-order differences at h = 0.01: error ~ h^2 |u'''| / 6 (first), a few 1e-4 (second)
+    np.testing.assert_allclose(d[inner, 0, 0], np.cos(t[inner]), atol=2e-5)
+    np.testing.assert_allclose(d[inner, 0, 1], -2 * np.sin(2 * t[inner]), atol=2e-4)
+    np.testing.assert_allclose(d[inner, 1, 0], -np.sin(t[inner]), atol=1e-4)
+    # along a linear system, the map with these derivatives is C A^2 x + C A B u + C B u'
+    rng = np.random.default_rng(5)
+    a, b, c = rng.normal(size=(2, 2)), rng.normal(size=(2, 2)), np.eye(2)
+    system = LinearSystem(a, b, c, np.eye(2))
+    xs = rng.normal(size=(t.size, 2))
+    rep = geo.isolability_along(system, t, xs, u, order=2, input_derivatives=d[:, :1])
+    y = geo.output_derivatives(
+        system,
+        jnp.asarray(xs[50]),
+        jnp.asarray(u[50]),
+        order=2,
+        input_derivatives=jnp.asarray(d[50, :1]),
+    )
+    np.testing.assert_allclose(y[2], a @ a @ xs[50] + a @ b @ u[50] + b @ d[50, 0], rtol=1e-12)
+    assert rep.angles.shape == (t.size, 4)
+    with pytest.raises(ValueError, match="N >= 3"):
+        geo.input_derivatives_from_samples(t[:2], u[:2], 1)

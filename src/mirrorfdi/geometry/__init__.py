@@ -14,6 +14,7 @@ from ._isolability import mirror_map_weights as mirror_map_weights
 from ._isolability import robust_lower_bound as robust_lower_bound
 from ._lie import RELATIVE_DEGREE_RTOL as RELATIVE_DEGREE_RTOL
 from ._lie import default_order as default_order
+from ._lie import input_derivatives_from_samples as input_derivatives_from_samples
 from ._lie import output_derivatives as output_derivatives
 from ._lie import output_jacobians as output_jacobians
 from ._lie import relative_degree as relative_degree

@@ -148,3 +148,29 @@ def default_order(degrees: tuple[int | None, ...]) -> int:
     if not finite:
         raise ValueError("no output has a finite relative degree: pass the order explicitly.")
     return max(finite)
+
+
+def input_derivatives_from_samples(
+    t: Float[Array, " N"], u: Float[Array, "N n_inputs"], count: int
+) -> Float[Array, "N count n_inputs"]:
+    r"""$u^{(1)}, \dots, u^{(count)}$ at every sample of a recorded input, for
+    ``input_derivatives``: repeated second-order finite differences (`numpy.gradient`,
+    one-sided at the ends), so each derivative carries an $O(h^2)$ error for a sample step
+    $h$. A sampled-and-held command is piecewise constant: pass the smooth command the
+    controller would produce (e.g. recorded at the integration rate), not a coarse hold.
+    """
+    import numpy as np
+
+    t, u = np.asarray(t, dtype=float), np.asarray(u, dtype=float)
+    if t.ndim != 1 or u.ndim != 2 or u.shape[0] != t.size or t.size < 3:
+        raise ValueError(
+            f"need t of shape (N,) and u of shape (N, n_inputs) with N >= 3, got {t.shape} "
+            f"and {u.shape}."
+        )
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}.")
+    derivatives, current = [], u
+    for _ in range(count):
+        current = np.gradient(current, t, axis=0, edge_order=2)
+        derivatives.append(current)
+    return jnp.asarray(np.stack(derivatives, axis=1))
