@@ -83,47 +83,6 @@ def test_lie_derivatives_and_jacobians_match_sympy(order):
         np.testing.assert_allclose(es, np.asarray(fs_ref(*args), float), rtol=1e-9, atol=1e-12)
 
 
-def test_spacecraft_output_map_matches_sympy():
-    # theta'' from Newton–Euler in SymPy: omega = B theta', I omega' = -omega x I omega + A u.
-    th = sp.symbols("phi theta psi")
-    dth = sp.symbols("dphi dtheta dpsi")
-    us = sp.symbols("u1:5")
-    fas = sp.symbols("fa1:5")
-    phi, tht = th[0], th[1]
-    b = sp.Matrix(
-        [
-            [1, 0, -sp.sin(tht)],
-            [0, sp.cos(phi), sp.sin(phi) * sp.cos(tht)],
-            [0, -sp.sin(phi), sp.cos(phi) * sp.cos(tht)],
-        ]
-    )
-    inertia = sp.diag(1, 1, sp.Rational(4, 5))
-    axes = sp.Matrix(np.asarray(sc.wheel_axes()))
-    w = b * sp.Matrix(dth)
-    torque = axes * (sp.Matrix(us) + sp.Matrix(fas))
-    w_dot = inertia.inv() * (torque - w.cross(inertia * w))
-    b_dot = sum((b.diff(v) * d for v, d in zip(th, dth)), sp.zeros(3, 3))
-    ddth = b.inv() * (w_dot - b_dot * sp.Matrix(dth))
-    state = sp.Matrix([*th, *dth])
-    field = sp.Matrix([*dth, *ddth])
-    y0 = state
-    y1 = y0.jacobian(state) * field
-    y = sp.Matrix.vstack(y0, y1)
-    args = (*th, *dth, *us, *fas)
-    c_fun = sp.lambdify(args, y.jacobian(state), "numpy")
-    fa_fun = sp.lambdify(args, y.jacobian(fas), "numpy")
-    system = sc.Spacecraft()
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        x = rng.uniform(-0.5, 0.5, 6)
-        u = rng.uniform(-0.1, 0.1, 4)
-        a = (*x, *u, 0, 0, 0, 0)
-        c, fa, es = geo.output_jacobians(system, jnp.asarray(x), jnp.asarray(u), order=1)
-        np.testing.assert_allclose(c, np.asarray(c_fun(*a), float), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(fa, np.asarray(fa_fun(*a), float), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(es, np.eye(12, 3), atol=0)
-
-
 def test_known_input_derivatives_on_a_linear_system():
     rng = np.random.default_rng(0)
     a, b, c = rng.normal(size=(3, 3)), rng.normal(size=(3, 2)), rng.normal(size=(2, 3))
@@ -355,9 +314,10 @@ def test_spacecraft_third_order_map_matches_sympy():
     c_ref, fa_ref = sympy_spacecraft.evaluate(c_fun, fa_fun, xs, us)
     system = sc.Spacecraft()
     for k in range(4):
-        c, fa, _ = geo.output_jacobians(system, jnp.asarray(xs[k]), jnp.asarray(us[k]), order=3)
+        c, fa, es = geo.output_jacobians(system, jnp.asarray(xs[k]), jnp.asarray(us[k]), order=3)
         np.testing.assert_allclose(c, c_ref[k], rtol=1e-9, atol=1e-9 * np.abs(c_ref[k]).max())
         np.testing.assert_allclose(fa, fa_ref[k], rtol=1e-9, atol=1e-9 * np.abs(fa_ref[k]).max())
+        np.testing.assert_array_equal(es, np.eye(24, 3))  # (E, 0, 0, 0) with E = [I; 0]
 
 
 def test_input_derivatives_from_samples_and_their_use_along_a_trajectory():
