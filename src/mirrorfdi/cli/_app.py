@@ -168,6 +168,11 @@ def isolability(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if window is not None:
+        if loop is Loop.closed and outputs != 6:
+            raise ValueError(
+                "--loop closed needs --outputs 6: the attitude controller feeds back the "
+                "measured rates. Use --loop open to analyse attitude-only outputs."
+            )
         with console.status(f"Simulating the nominal trajectory up to {t0 + window:g} s"):
             nominal = spacecraft.nominal_samples(sample_step=spacecraft.DT, horizon=t0 + window + 1)
         with console.status(
