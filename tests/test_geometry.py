@@ -238,6 +238,8 @@ def test_point_analysis_on_a_linear_system_with_a_known_answer():
     )
     rs = geo.isolability_at(scaled, jnp.zeros(2), jnp.zeros(2), order=1)
     np.testing.assert_allclose(rs.angles, r.angles, rtol=1e-12)
+    np.testing.assert_array_equal(r.isolable(), [True, True, True])
+    np.testing.assert_array_equal(d.isolable(), [True, True, False])
 
 
 @pytest.fixture(scope="module")

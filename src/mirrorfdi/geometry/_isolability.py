@@ -49,6 +49,11 @@ class PointIsolability(eqx.Module):
     rank_actuators: Int[Array, "*n"]
     rank_all: Int[Array, "*n"]
 
+    def isolable(self, tol: float = ISOLABILITY_TOL) -> Bool[Array, "*n q"]:
+        r"""The theorem check: channel isolable iff its signature is defined and
+        $\theta_{\min} > $ ``tol`` (rad); $\theta_{\min} = 0$ means not isolable."""
+        return self.defined & (jnp.nan_to_num(self.angles, nan=0.0) > tol)
+
 
 def _scale_rows(mat, order_scale, p):
     if order_scale is None:
