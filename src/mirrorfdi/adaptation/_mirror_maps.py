@@ -1,0 +1,114 @@
+r"""Mirror maps for last-layer adaptation: potential, gradient, Hessian inverse, Bregman.
+
+A mirror map is a strictly convex, column-separable potential $\psi(W)$ on the last-layer
+weights $W$ (n_features x n_channels, column $w_j$ per fault channel). The continuous-time
+mirror-descent law moves $W$ along $-\nabla^2\psi(W)^{-1} \nabla L$, so each map provides the
+inverse Hessian applied to a vector, column by column, in closed form.
+"""
+
+import abc
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+Weights = Float[Array, "n_features n_channels"]
+
+
+class AbstractMirrorMap(eqx.Module):
+    """A column-separable mirror potential. Subclasses give the closed forms."""
+
+    @abc.abstractmethod
+    def potential(self, w: Weights) -> Float[Array, ""]:
+        r"""$\psi(W)$."""
+
+    @abc.abstractmethod
+    def grad_potential(self, w: Weights) -> Weights:
+        r"""$\nabla\psi(W)$, same shape as $W$."""
+
+    @abc.abstractmethod
+    def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        r"""Column $j$: $K_j^{-1} v_j$ with $K_j = \nabla^2_{w_j}\psi$ (the Hessian is
+        block-diagonal over columns)."""
+
+    def bregman_divergence(self, w_star: Weights, w: Weights) -> Float[Array, ""]:
+        r"""$D_\psi(W^* \| W) = \psi(W^*) - \psi(W) - \langle \nabla\psi(W), W^* - W\rangle
+        \ge 0$, zero only at $W^* = W$."""
+        return (
+            self.potential(w_star)
+            - self.potential(w)
+            - jnp.sum(self.grad_potential(w) * (w_star - w))
+        )
+
+
+class Euclidean(AbstractMirrorMap):
+    r"""$\psi(W) = \tfrac12\|W\|_F^2$: the identity Hessian, so mirror descent is gradient
+    descent."""
+
+    def potential(self, w: Weights) -> Float[Array, ""]:
+        return 0.5 * jnp.sum(w**2)
+
+    def grad_potential(self, w: Weights) -> Weights:
+        return w
+
+    def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        del w
+        return v
+
+
+class ElasticNet(AbstractMirrorMap):
+    r"""The elastic-net map of the paper (Definition elastic-net), per column $j$:
+
+    $$\psi(W) = \frac{\beta}{2}\sum_j \xi_j \|w_j\|^2 + \alpha \sum_j \sqrt{\|w_j\|^2 + \epsilon}.$$
+
+    Column Hessian $K_j = a_j I - b_j w_j w_j^T$ with $s_j = \sqrt{\|w_j\|^2 + \epsilon}$,
+    $a_j = \beta\xi_j + \alpha/s_j$, $b_j = \alpha/s_j^3$. Sherman–Morrison gives
+    $K_j^{-1} v = \frac{1}{a_j}\big(v + \frac{b_j\, (w_j^T v)}{a_j - b_j\|w_j\|^2}\, w_j\big)$,
+    $O(n)$ per column, where $a_j - b_j\|w_j\|^2 = \beta\xi_j + \alpha\epsilon/s_j^3 > 0$.
+    The group-lasso term prefers few active channels (a sparse explanation); the weights
+    $\xi$ (e.g. from `mirrorfdi.geometry.mirror_map_weights`) stiffen poorly isolable ones.
+    """
+
+    alpha: Float[Array, ""]
+    beta: Float[Array, ""]
+    eps: Float[Array, ""]
+    xi: Float[Array, " n_channels"]
+
+    def __init__(self, *, alpha, beta, eps, xi):
+        self.alpha = jnp.asarray(alpha, dtype=float)
+        self.beta = jnp.asarray(beta, dtype=float)
+        self.eps = jnp.asarray(eps, dtype=float)
+        self.xi = jnp.atleast_1d(jnp.asarray(xi, dtype=float))
+
+    def __check_init__(self):
+        if self.xi.ndim != 1:
+            raise ValueError(f"xi must be a vector (one weight per channel), got {self.xi.shape}.")
+
+    def _s(self, w):
+        return jnp.sqrt(jnp.sum(w**2, axis=0) + self.eps)
+
+    def potential(self, w: Weights) -> Float[Array, ""]:
+        return 0.5 * self.beta * jnp.sum(self.xi * jnp.sum(w**2, axis=0)) + self.alpha * jnp.sum(
+            self._s(w)
+        )
+
+    def grad_potential(self, w: Weights) -> Weights:
+        return (self.beta * self.xi + self.alpha / self._s(w))[None, :] * w
+
+    def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        s = self._s(w)
+        a = self.beta * self.xi + self.alpha / s
+        b = self.alpha / s**3
+        denom = self.beta * self.xi + self.alpha * self.eps / s**3  # = a - b ||w||^2
+        wv = jnp.sum(w * v, axis=0)
+        return (v + (b * wv / denom)[None, :] * w) / a[None, :]
+
+
+def dense_column_hessian(mirror_map: AbstractMirrorMap, w: Weights, column: int) -> jax.Array:
+    """The Hessian of the potential in one column, by autodiff (for tests and analysis)."""
+
+    def psi_of_column(c):
+        return mirror_map.potential(w.at[:, column].set(c))
+
+    return jax.hessian(psi_of_column)(w[:, column])

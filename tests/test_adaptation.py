@@ -1,0 +1,114 @@
+"""Mirror maps and the adaptation law against dense algebra and a closed-loop example."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from mirrorfdi.adaptation import ElasticNet, Euclidean, dense_column_hessian, weight_rate
+from mirrorfdi.simulation import RK4
+
+columns = hnp.arrays(np.float64, (5, 2), elements=st.floats(-3, 3))
+params = dict(
+    alpha=st.floats(0.0, 2.0),
+    beta=st.floats(0.1, 3.0),
+    eps=st.floats(1e-4, 1.0),
+    xi=st.floats(0.5, 5.0),
+)
+
+
+@settings(deadline=None, max_examples=60)
+@given(w=columns, v=columns, **params)
+def test_closed_form_inverse_hessian_equals_the_dense_inverse(w, v, alpha, beta, eps, xi):
+    mm = ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 2 * xi])
+    got = np.asarray(mm.inverse_hessian_vector_product(jnp.asarray(w), jnp.asarray(v)))
+    for j in range(2):
+        k = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))  # autodiff Hessian
+        s = np.sqrt(w[:, j] @ w[:, j] + eps)
+        xi_j = [xi, 2 * xi][j]
+        formula = (beta * xi_j + alpha / s) * np.eye(5) - alpha / s**3 * np.outer(w[:, j], w[:, j])
+        np.testing.assert_allclose(k, formula, rtol=1e-10, atol=1e-12)
+        # K is well conditioned here (eigenvalues within [beta xi, beta xi + alpha/sqrt eps])
+        np.testing.assert_allclose(got[:, j], np.linalg.solve(k, v[:, j]), rtol=1e-9, atol=1e-12)
+
+
+@settings(deadline=None, max_examples=60)
+@given(a=columns, b=columns, **params)
+def test_bregman_divergence_is_nonnegative_and_zero_on_the_diagonal(a, b, alpha, beta, eps, xi):
+    for mm in (ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, xi]), Euclidean()):
+        d = float(mm.bregman_divergence(jnp.asarray(a), jnp.asarray(b)))
+        scale = 1.0 + float(mm.potential(jnp.asarray(a))) + float(mm.potential(jnp.asarray(b)))
+        assert d >= -1e-12 * scale
+        assert abs(float(mm.bregman_divergence(jnp.asarray(a), jnp.asarray(a)))) <= 1e-12 * scale
+        if not np.allclose(a, b):
+            assert d > 0
+
+
+def test_gradient_matches_autodiff():
+    mm = ElasticNet(alpha=0.7, beta=1.3, eps=1e-2, xi=[1.0, 3.0])
+    w = jnp.asarray(np.random.default_rng(0).normal(size=(4, 2)))
+    np.testing.assert_allclose(mm.grad_potential(w), jax.grad(mm.potential)(w), rtol=1e-12)
+
+
+def test_md_with_alpha_zero_and_unit_beta_xi_is_gd_exactly():
+    rng = np.random.default_rng(1)
+    w, phi, e = rng.normal(size=(6, 3)), rng.normal(size=6), rng.normal(size=3)
+    gamma = np.array([1.0, 2.0, 0.5])
+    md = weight_rate(
+        ElasticNet(alpha=0.0, beta=1.0, eps=1e-3, xi=np.ones(3)),
+        jnp.asarray(w),
+        jnp.asarray(phi),
+        jnp.asarray(e),
+        gamma=gamma,
+        sigma=0.1,
+    )
+    gd = weight_rate(
+        Euclidean(), jnp.asarray(w), jnp.asarray(phi), jnp.asarray(e), gamma=gamma, sigma=0.1
+    )
+    np.testing.assert_array_equal(md, gd)
+    np.testing.assert_allclose(gd, np.outer(phi, gamma * e) - 0.1 * w, rtol=1e-14)
+
+
+def test_normalised_law_divides_by_feature_energy():
+    phi = jnp.array([3.0, 4.0])
+    raw = weight_rate(Euclidean(), jnp.zeros((2, 1)), phi, jnp.array([1.0]), gamma=[1.0])
+    norm = weight_rate(
+        Euclidean(), jnp.zeros((2, 1)), phi, jnp.array([1.0]), gamma=[1.0], normalisation=5.0
+    )
+    np.testing.assert_allclose(norm, raw / (1 + 25.0 / 25.0))
+
+
+def _scalar_loop(mirror_map, sign, *, gain=2.0, gamma=5.0, fault=0.3, t1=30.0, dt=1e-3):
+    """x' = u + fa, y = x; observer xh' = u + w + L (y - xh); w' = sign * law(L r)."""
+
+    def field(t, z):
+        del t
+        x, xh, w = z[0], z[1], z[2:].reshape(1, 1)
+        r = x - xh
+        dw = sign * weight_rate(mirror_map, w, jnp.ones(1), jnp.atleast_1d(gain * r), gamma=[gamma])
+        return jnp.concatenate(
+            [jnp.atleast_1d(fault), jnp.atleast_1d(w[0, 0] + gain * r), dw.reshape(-1)]
+        )
+
+    def body(z, _):
+        return RK4().step(field, 0.0, z, dt), None
+
+    z, _ = jax.lax.scan(body, jnp.array([0.0, 0.1, 0.0]), None, length=round(t1 / dt))
+    return z
+
+
+@pytest.mark.parametrize(
+    "mm", [Euclidean(), ElasticNet(alpha=0.1, beta=1.0, eps=1e-3, xi=[1.0])], ids=["GD", "MD"]
+)
+def test_descent_sign_converges_and_the_printed_sign_diverges(mm):
+    gain, gamma = 2.0, 5.0
+    z = _scalar_loop(mm, +1.0, gain=gain, gamma=gamma)
+    assert abs(float(z[2]) - 0.3) < 1e-4 and abs(float(z[0] - z[1])) < 1e-4
+    z_bad = _scalar_loop(mm, -1.0, gain=gain, gamma=gamma)
+    assert not np.isfinite(float(z_bad[2])) or abs(float(z_bad[2])) > 1e3
+    # the linearised error dynamics: s^2 + L s + gamma L (stable) against s^2 + L s - gamma L
+    assert (np.roots([1, gain, gamma * gain]).real < 0).all()
+    assert (np.roots([1, gain, -gamma * gain]).real > 0).any()
