@@ -11,7 +11,6 @@ import sympy as sp
 from helpers import LinearSystem
 from mirrorfdi import geometry as geo
 from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.simulation import simulate
 from mirrorfdi.systems import AbstractControlAffineSystem
 
 # --- a small nonlinear system, written twice: in JAX and in SymPy ----------------------------
@@ -244,17 +243,7 @@ def test_point_analysis_on_a_linear_system_with_a_known_answer():
 
 @pytest.fixture(scope="module")
 def nominal_samples():
-    system = sc.Spacecraft()
-    traj = simulate(
-        system,
-        sc.AttitudePD(system),
-        sc.scenario("nominal"),
-        sc.initial_state(system),
-        dt=1e-3,
-        n_steps=20000,
-        save_every=500,
-    )
-    return traj
+    return sc.nominal_samples(sample_step=0.5, horizon=20.0)
 
 
 def test_spacecraft_wheels_are_never_instantaneously_isolable(nominal_samples):

@@ -178,18 +178,8 @@ def test_controller_is_pd_on_measurements_with_allocation_and_saturation():
 
 
 def test_nominal_closed_loop_tracks_the_reference():
-    system = sc.Spacecraft()
-    controller = sc.AttitudePD(system)
-    traj = simulate(
-        system,
-        controller,
-        sc.scenario("nominal"),
-        sc.initial_state(system),
-        dt=1e-3,
-        n_steps=60000,
-        save_every=10,
-    )
-    theta_ref = np.asarray(jax.vmap(controller.reference)(traj.t)[0])
+    traj = sc.nominal_samples(sample_step=0.01)
+    theta_ref = np.asarray(jax.vmap(sc.SinusoidalReference())(traj.t)[0])
     error = np.abs(np.asarray(traj.x[:, :3]) - theta_ref).max(0)
     # Observed: 0.36, 0.21, 0.09 mrad (PD without acceleration feed-forward); bound 0.5 mrad.
     assert (error < 5e-4).all(), error

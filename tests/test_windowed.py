@@ -13,15 +13,7 @@ from mirrorfdi.systems import FaultScenario, bias, loss_of_effectiveness
 
 @pytest.fixture(scope="module")
 def nominal():
-    system = sc.Spacecraft()
-    return simulate(
-        system,
-        sc.AttitudePD(system),
-        sc.scenario("nominal"),
-        sc.initial_state(system),
-        dt=1e-3,
-        n_steps=8000,
-    )
+    return sc.nominal_samples(sample_step=1e-3, horizon=8.0)
 
 
 def _outputs(system, controller, x_start, t_start, eta, b, n_steps=2000):
