@@ -6,7 +6,17 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "mirrorfdi"
-ORDER = ["_core", "systems", "simulation", "geometry", "adaptation", "plots", "casestudies", "cli"]
+ORDER = [
+    "_core",
+    "systems",
+    "simulation",
+    "geometry",
+    "adaptation",
+    "observers",
+    "plots",
+    "casestudies",
+    "cli",
+]
 
 
 def _imported_packages(path: Path) -> set[str]:

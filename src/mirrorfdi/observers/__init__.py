@@ -1,0 +1,7 @@
+"""Observers: state and fault estimates from measurements, co-simulated or offline."""
+
+from ._adaptive import AdaptiveObserver as AdaptiveObserver
+from ._adaptive import ObserverState as ObserverState
+from ._features import AbstractFeatures as AbstractFeatures
+from ._features import Constant as Constant
+from ._features import InputAndBias as InputAndBias

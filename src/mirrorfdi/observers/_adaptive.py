@@ -1,0 +1,120 @@
+r"""The adaptive observer of SPEC section 4, co-simulated through the simulator's slot.
+
+$$\dot{\hat x} = f(\hat x) + g(\hat x)u + G_f(\hat x)\hat f_a + L(y - \hat y),\qquad
+\hat y = h(\hat x) + E\hat f_s,$$
+$\hat f_a = W_a^T\phi_a(\hat x, u)$, $\hat f_s = W_s^T\phi_s(\hat x, u)$, with $W_a$, $W_s$
+moved by `mirrorfdi.adaptation.weight_rate` on $z = G_f(\hat x)^T M L r$ and $E^T r$.
+"""
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ..adaptation import AbstractMirrorMap, Euclidean, weight_rate
+from ..simulation import RK4, AbstractObserver
+from ._features import AbstractFeatures
+
+
+class ObserverState(eqx.Module):
+    """State estimate and last-layer weights."""
+
+    x_hat: Float[Array, " n_states"]
+    wa: Float[Array, "n_features_a n_actuator_faults"]
+    ws: Float[Array, "n_features_s n_sensor_faults"]
+
+
+class AdaptiveObserver(AbstractObserver):
+    """The observer with mirror-descent (or, with `Euclidean` maps, gradient) adaptation.
+
+    ``gain`` L (n_states, n_outputs) and ``metric`` M (n_states, n_states) come from the
+    contraction design (or any stabilising choice); ``gamma_*`` are per-channel rates.
+    """
+
+    gain: Float[Array, "n_states n_outputs"]
+    metric: Float[Array, "n_states n_states"]
+    actuator_features: AbstractFeatures
+    sensor_features: AbstractFeatures
+    actuator_map: AbstractMirrorMap
+    sensor_map: AbstractMirrorMap
+    gamma_a: Float[Array, " n_actuator_faults"]
+    gamma_s: Float[Array, " n_sensor_faults"]
+    sigma_a: Float[Array, ""]
+    sigma_s: Float[Array, ""]
+    x_hat0: Float[Array, " n_states"]
+    normalisation: Float[Array, ""] | None
+
+    def __init__(
+        self,
+        *,
+        gain,
+        actuator_features: AbstractFeatures,
+        sensor_features: AbstractFeatures,
+        gamma_a,
+        gamma_s,
+        x_hat0,
+        metric=None,
+        actuator_map: AbstractMirrorMap | None = None,
+        sensor_map: AbstractMirrorMap | None = None,
+        sigma_a=0.0,
+        sigma_s=0.0,
+        normalisation=None,
+    ):
+        self.gain = jnp.asarray(gain, dtype=float)
+        n = self.gain.shape[0]
+        self.metric = jnp.eye(n) if metric is None else jnp.asarray(metric, dtype=float)
+        self.actuator_features, self.sensor_features = actuator_features, sensor_features
+        self.actuator_map = Euclidean() if actuator_map is None else actuator_map
+        self.sensor_map = Euclidean() if sensor_map is None else sensor_map
+        self.gamma_a = jnp.atleast_1d(jnp.asarray(gamma_a, dtype=float))
+        self.gamma_s = jnp.atleast_1d(jnp.asarray(gamma_s, dtype=float))
+        self.sigma_a = jnp.asarray(sigma_a, dtype=float)
+        self.sigma_s = jnp.asarray(sigma_s, dtype=float)
+        self.x_hat0 = jnp.asarray(x_hat0, dtype=float)
+        self.normalisation = None if normalisation is None else jnp.asarray(normalisation, float)
+
+    def init(self, system, t0) -> ObserverState:
+        del t0
+        return ObserverState(
+            x_hat=self.x_hat0,
+            wa=jnp.zeros((self.actuator_features.n_features, system.n_actuator_faults)),
+            ws=jnp.zeros((self.sensor_features.n_features, system.n_sensor_faults)),
+        )
+
+    def estimates(self, system, state: ObserverState, u):
+        """$(\\hat f_a, \\hat f_s)$ at this state and command."""
+        del system
+        fa_hat = state.wa.T @ self.actuator_features(state.x_hat, u)
+        fs_hat = state.ws.T @ self.sensor_features(state.x_hat, u)
+        return fa_hat, fs_hat
+
+    def rates(self, system, state: ObserverState, y, u) -> ObserverState:
+        """The observer's vector field with $y$ and $u$ held."""
+        phi_a = self.actuator_features(state.x_hat, u)
+        phi_s = self.sensor_features(state.x_hat, u)
+        fa_hat, fs_hat = state.wa.T @ phi_a, state.ws.T @ phi_s
+        r = y - system.output(state.x_hat, fs_hat)
+        correction = self.gain @ r
+        x_dot = system.dynamics(state.x_hat, u, fa_hat) + correction
+        z = system.actuator_fault_map(state.x_hat).T @ (self.metric @ correction)
+        wa_dot = weight_rate(
+            self.actuator_map,
+            state.wa,
+            phi_a,
+            z,
+            gamma=self.gamma_a,
+            sigma=self.sigma_a,
+            normalisation=self.normalisation,
+        )
+        ws_dot = weight_rate(
+            self.sensor_map,
+            state.ws,
+            phi_s,
+            system.sensor_fault_matrix().T @ r,
+            gamma=self.gamma_s,
+            sigma=self.sigma_s,
+            normalisation=self.normalisation,
+        )
+        return ObserverState(x_hat=x_dot, wa=wa_dot, ws=ws_dot)
+
+    def step(self, system, state: ObserverState, t, y, u, dt) -> ObserverState:
+        return RK4().step(lambda _t, s: self.rates(system, s, y, u), t, state, dt)
