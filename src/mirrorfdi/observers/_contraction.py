@@ -1,0 +1,109 @@
+r"""Contraction-based design of a constant observer gain (paper Assumption contraction).
+
+Find constant $M \succeq I$ and $L$ with, at every sampled $(x, u)$,
+
+$$A^T M + M A - C^T Y^T - Y C + 2\lambda M \preceq 0,\qquad Y = M L,$$
+
+$A = \partial (f + g u)/\partial x$, $C = \partial h/\partial x$: an LMI in $(M, Y)$ for a given
+rate $\lambda$ (1/s), solved with cvxpy (Clarabel, or SCS). Among the feasible $(M, Y)$ the
+design minimises $\|Y\|_2$ with $M \preceq$ ``max_metric`` $I$, so the gain is no larger than
+the rate needs. `contraction_rates` verifies a design along any trajectory.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._core.errors import ConfigurationError
+from ..systems import AbstractControlAffineSystem, validate_system
+
+
+@dataclasses.dataclass(frozen=True)
+class ContractionDesign:
+    """``gain`` L (n, p), ``metric`` M (n, n), the requested ``rate`` (1/s), the smallest
+    rate achieved at the design samples, and the solver's status."""
+
+    gain: np.ndarray
+    metric: np.ndarray
+    rate: float
+    achieved_rate: float
+    status: str
+
+
+def _jacobians(system, xs, us):
+    fa0 = jnp.zeros(system.n_actuator_faults)
+
+    def one(x, u):
+        a = jax.jacfwd(lambda x_: system.dynamics(x_, u, fa0))(x)
+        c = jax.jacfwd(system.h)(x)
+        return a, c
+
+    a, c = jax.jit(jax.vmap(one))(jnp.asarray(xs, float), jnp.asarray(us, float))
+    return np.asarray(a), np.asarray(c)
+
+
+def contraction_rates(system: AbstractControlAffineSystem, metric, gain, xs, us) -> np.ndarray:
+    r"""The contraction rate of the error dynamics at each sample (1/s): the largest
+    $\lambda$ with $(A - LC)^T M + M(A - LC) + 2\lambda M \preceq 0$, i.e.
+    $-\tfrac12 \lambda_{\max}(M^{-1/2}[(A-LC)^T M + M(A-LC)]M^{-1/2})$. Negative means
+    expansion at that sample."""
+    a, c = _jacobians(system, xs, us)
+    m = np.asarray(metric, float)
+    w, v = np.linalg.eigh(m)
+    m_inv_half = v @ np.diag(w**-0.5) @ v.T
+    rates = []
+    for ak, ck in zip(a, c):
+        closed = ak - np.asarray(gain) @ ck
+        sym = closed.T @ m + m @ closed
+        rates.append(-0.5 * np.linalg.eigvalsh(m_inv_half @ sym @ m_inv_half).max())
+    return np.asarray(rates)
+
+
+def design_observer_gain(
+    system: AbstractControlAffineSystem,
+    xs,
+    us,
+    *,
+    rate: float,
+    max_metric: float = 1e4,
+    solver: str = "CLARABEL",
+) -> ContractionDesign:
+    """Solve the LMI at the sampled states ``xs`` (N, n) and inputs ``us`` (N, m).
+
+    Raises `ConfigurationError` when no constant (M, L) achieves ``rate`` at every sample
+    (e.g. an unstable mode the outputs do not see), naming the solver's status.
+    """
+    import cvxpy as cp
+
+    validate_system(system)
+    if rate < 0:
+        raise ValueError(f"rate must be >= 0 (1/s), got {rate}.")
+    a, c = _jacobians(system, xs, us)
+    n, p = system.n_states, system.n_outputs
+    m = cp.Variable((n, n), symmetric=True)
+    y = cp.Variable((n, p))
+    t = cp.Variable()
+    constraints = [m >> np.eye(n), m << max_metric * np.eye(n)]
+    for ak, ck in zip(a, c):
+        lmi = ak.T @ m + m @ ak - ck.T @ y.T - y @ ck + 2 * rate * m
+        constraints.append(0.5 * (lmi + lmi.T) << 0)
+    constraints.append(cp.bmat([[t * np.eye(p), y.T], [y, np.eye(n)]]) >> 0)
+    problem = cp.Problem(cp.Minimize(t), constraints)
+    try:
+        problem.solve(solver=solver)
+    except cp.error.SolverError as err:
+        raise ConfigurationError(f"the LMI solver {solver} failed: {err}") from err
+    if problem.status not in ("optimal", "optimal_inaccurate"):
+        raise ConfigurationError(
+            f"no constant metric M (I <= M <= {max_metric:g} I) and gain L give contraction rate "
+            f"{rate:g} 1/s at all {len(a)} samples (solver status: {problem.status}). Lower the "
+            "rate, raise max_metric, or check that the outputs see every unstable mode."
+        )
+    metric = np.asarray(m.value)
+    gain = np.linalg.solve(metric, np.asarray(y.value))
+    achieved = float(contraction_rates(system, metric, gain, xs, us).min())
+    return ContractionDesign(
+        gain=gain, metric=metric, rate=rate, achieved_rate=achieved, status=problem.status
+    )
