@@ -50,18 +50,23 @@ def test_exact_model_without_faults_tracks_within_half_a_sample():
         assert np.abs(np.asarray(traj.observer.ws)).max() < 1e-4
 
 
-def test_state_error_decays_without_sensor_adaptation():
+def _nominal_run_from_the_offset_start(gamma_s, n_steps):
+    """The nominal closed loop with the observer started as the case study says."""
     system = sc.Spacecraft()
-    traj = simulate(
+    return simulate(
         system,
         sc.AttitudePD(system),
         sc.scenario("nominal"),
         sc.initial_state(system),
         dt=1e-3,
-        n_steps=10000,
+        n_steps=n_steps,
         save_every=100,
-        observer=_observer(sc.observer_initial_state(system), gamma_s=0.0),
+        observer=_observer(sc.observer_initial_state(system), gamma_s=gamma_s),
     )
+
+
+def test_state_error_decays_without_sensor_adaptation():
+    traj = _nominal_run_from_the_offset_start(gamma_s=0.0, n_steps=10000)
     err = np.abs(np.asarray(traj.observer.x_hat - traj.x))
     np.testing.assert_allclose(err[0, :3], 0.005, rtol=1e-12)
     # with L = 5 on attitude the 5 mrad offset decays like exp(-5 t), down to the half-sample
@@ -72,17 +77,7 @@ def test_state_error_decays_without_sensor_adaptation():
 def test_a_yaw_offset_is_absorbed_as_a_yaw_sensor_bias():
     # The isolability analysis says a yaw-sensor bias is exactly a yaw offset (decoupled
     # variant): with sensor adaptation on, part of the initial yaw error stays in the state.
-    system = sc.Spacecraft()
-    traj = simulate(
-        system,
-        sc.AttitudePD(system),
-        sc.scenario("nominal"),
-        sc.initial_state(system),
-        dt=1e-3,
-        n_steps=30000,
-        save_every=100,
-        observer=_observer(sc.observer_initial_state(system), gamma_s=1.0),
-    )
+    traj = _nominal_run_from_the_offset_start(gamma_s=1.0, n_steps=30000)
     err = np.asarray(traj.observer.x_hat - traj.x)[-1]
     ws = np.asarray(traj.observer.ws)[-1, 0]
     assert abs(err[2]) > 1e-4  # yaw error persists
