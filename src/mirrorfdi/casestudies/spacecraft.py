@@ -68,16 +68,9 @@ def euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
     return jnp.array([[one, zero, -st], [zero, cp, sp * ct], [zero, -sp, cp * ct]])
 
 
-def inverse_euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
-    r"""$B(\theta)^{-1}$ in closed form (singular at pitch $\pm 90$ deg, like the angles)."""
-    phi, th = theta[0], theta[1]
-    sp, cp, tt, sec = jnp.sin(phi), jnp.cos(phi), jnp.tan(th), 1.0 / jnp.cos(th)
-    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
-    return jnp.array([[one, sp * tt, cp * tt], [zero, cp, -sp], [zero, sp * sec, cp * sec]])
-
-
 def _inverse_kinematics(sp, cp, st, ct, v):
-    """$B(\\theta)^{-1} v$ on components, from the sines and cosines of roll and pitch."""
+    """$B(\\theta)^{-1} v$ on components, from the sines and cosines of roll and pitch
+    (singular at pitch $\\pm 90$ deg, like the angles); the one form of the inverse kinematics."""
     tt, sec = st / ct, 1.0 / ct
     return (
         v[0] + sp * tt * v[1] + cp * tt * v[2],
@@ -223,11 +216,13 @@ class Spacecraft(AbstractControlAffineSystem):
         return jnp.concatenate(parts)
 
     def g(self, x: State) -> Float[Array, "n_states 4"]:
-        b_inv = inverse_euler_rate_matrix(x[:3])
-        rows = [
-            jnp.zeros((3, 4), dtype=x.dtype),
-            matmul(b_inv, matmul(self.inertia_inv, self.axes)),
+        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
+        per_torque = matmul(self.inertia_inv, self.axes)  # body acceleration per wheel torque
+        columns = [
+            jnp.stack(_inverse_kinematics(sp, cp, st, ct, tuple(per_torque[:, k])))
+            for k in range(4)
         ]
+        rows = [jnp.zeros((3, 4), dtype=x.dtype), jnp.stack(columns, axis=1)]
         if self.wheel_momentum:
             rows.append(-jnp.eye(4, dtype=x.dtype) / self.wheel_inertia)
         return jnp.concatenate(rows)
