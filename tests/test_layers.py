@@ -13,6 +13,8 @@ ORDER = [
     "geometry",
     "adaptation",
     "observers",
+    "decisions",
+    "metrics",
     "plots",
     "casestudies",
     "cli",

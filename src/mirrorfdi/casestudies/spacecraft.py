@@ -17,6 +17,7 @@ and rates (p = 6, default) or attitude only (p = 3, an analysis configuration).
 Everything here is specific to the case study; no generic module imports it.
 """
 
+import functools
 import math
 
 import equinox as eqx
@@ -51,6 +52,21 @@ OBSERVER_OFFSET = (0.005, -0.005, 0.005)  # rad, initial attitude error of the o
 DT = 1e-3  # s
 HORIZON = 60.0  # s
 SCENARIOS = ("nominal", "A", "B")
+#: Observer defaults, chosen by the measurements in docs/observers.md.
+OBSERVER_RATE = 5.0  # 1/s, contraction rate of the LMI design
+INPUT_SCALE = 0.01  # N m, wheel torques in the features are u / INPUT_SCALE
+OBSERVER_DEFAULTS = {
+    "gamma_a": 10.0,
+    "gamma_s": 200.0,
+    "sigma_a": 0.0,
+    "sigma_s": 1.0,  # 1/s: a constant attitude bias is an attitude offset, so let it leak
+    "normalisation": 1.0,
+    "alpha": 1e-2,
+    "beta": 1.0,
+    "eps": 1e-8,
+    "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
+}
+LAWS = ("md", "gd")
 
 
 def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
@@ -355,6 +371,69 @@ def observer_initial_state(
     return x0.at[:3].add(jnp.asarray(OBSERVER_OFFSET))
 
 
+@functools.cache
+def observer_design(rate: float = OBSERVER_RATE):
+    """The contraction design (constant M, L) of the observer at ``rate`` (1/s), imposed every
+    2 s along the nominal closed loop (solved once per rate and kept)."""
+    from ..observers import design_observer_gain
+
+    samples = nominal_samples(sample_step=2.0)
+    return design_observer_gain(Spacecraft(), samples.x, samples.u_cmd, rate=rate)
+
+
+def observer(system: Spacecraft | None = None, law: str = "md", **overrides):
+    r"""The case study's adaptive observer with fixed features.
+
+    Actuators: $\phi_a = (u / u_s, 1)$ with $u_s$ = `INPUT_SCALE`; sensors: $\phi_s = 1$.
+    ``law`` ``"md"`` adapts with the elastic-net mirror map (``alpha``, ``beta``, ``eps``,
+    $\xi = 1$), ``"gd"`` with the Euclidean map; gains, sigma-modification and the
+    normalisation constant are `OBSERVER_DEFAULTS` unless overridden (``rate`` picks the
+    contraction design). Starts at `observer_initial_state` with zero weights.
+    """
+    import numpy as np
+
+    from ..adaptation import ElasticNet
+    from ..observers import AdaptiveObserver, Constant, InputAndBias
+
+    system = Spacecraft() if system is None else system
+    if system.wheel_momentum or system.n_outputs != 6:
+        raise ConfigurationError(
+            "the case-study observer is designed for the default model (n = 6, p = 6), got "
+            f"n = {system.n_states}, p = {system.n_outputs}."
+        )
+    if law not in LAWS:
+        raise ValueError(f"unknown law {law!r}: expected one of {', '.join(LAWS)}.")
+    rate = overrides.pop("rate", OBSERVER_RATE)
+    unknown = set(overrides) - set(OBSERVER_DEFAULTS)
+    if unknown:
+        raise TypeError(
+            f"unknown observer settings {sorted(unknown)}: expected {sorted(OBSERVER_DEFAULTS)}."
+        )
+    p = {**OBSERVER_DEFAULTS, **overrides}
+    design = observer_design(rate)
+
+    def mirror_map(n):
+        if law == "gd":
+            return None
+        return ElasticNet(alpha=p["alpha"], beta=p["beta"], eps=p["eps"], xi=np.ones(n))
+
+    return AdaptiveObserver(
+        gain=design.gain,
+        metric=design.metric,
+        actuator_features=InputAndBias(system.n_inputs, input_scale=INPUT_SCALE),
+        sensor_features=Constant(),
+        gamma_a=jnp.full(system.n_actuator_faults, p["gamma_a"]),
+        gamma_s=jnp.full(system.n_sensor_faults, p["gamma_s"]),
+        sigma_a=p["sigma_a"],
+        sigma_s=p["sigma_s"],
+        normalisation=p["normalisation"],
+        actuator_map=mirror_map(system.n_actuator_faults),
+        sensor_map=mirror_map(system.n_sensor_faults),
+        x_hat0=observer_initial_state(system),
+        substeps=p["substeps"],
+    )
+
+
 def measurement_noise(
     attitude_std: float = 1e-4, rate_std: float = 1e-4, *, system: Spacecraft | None = None
 ) -> Noise:
@@ -373,11 +452,14 @@ def run_scenario(
     seed: int = 0,
     elevation: float = DEFAULT_ELEVATION,
     wheel_momentum: bool = False,
+    observer=None,
+    save_every: int = 1,
 ):
     """Simulate scenario ``name`` with the case-study controller, from the reference state.
 
     ``noise_std`` is the white-noise std on attitude (rad) and rates (rad/s), drawn from
-    ``seed``. Returns a `CaseStudyRun`; raises `DivergenceError` if the run diverged.
+    ``seed``; ``observer`` (e.g. `observer`) is co-simulated on the same samples. Returns a
+    `CaseStudyRun`; raises `DivergenceError` if the run diverged.
     """
     from ..simulation import simulate
     from . import CaseStudyRun
@@ -397,6 +479,8 @@ def run_scenario(
         n_steps=n_steps,
         noise=noise,
         key=jax.random.key(seed) if noise is not None else None,
+        observer=observer,
+        save_every=save_every,
     ).raise_if_diverged()
     reference = jax.vmap(controller.reference)(trajectory.t)[0]
     return CaseStudyRun(

@@ -241,6 +241,196 @@ def isolability(
     )
 
 
+class FaultScenarioName(enum.StrEnum):
+    nominal = "nominal"
+    A = "A"
+    B = "B"
+
+
+class Law(enum.StrEnum):
+    md = "md"
+    gd = "gd"
+
+
+class Features(enum.StrEnum):
+    fixed = "fixed"
+
+
+def _load_telemetry(path: Path, system):
+    """(t, y, u, input key, truth or None) from a file with trajectory.npz's arrays."""
+    if not path.is_file():
+        raise ValueError(f"telemetry file {path} does not exist.")
+    try:
+        data = np.load(path)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot read telemetry {path} as .npz: {err}") from err
+    with data:
+        keys = set(data.files)
+        missing = {"t", "y"} - keys
+        if missing or not keys & {"u_cmd", "u_applied"}:
+            raise ValueError(
+                f"telemetry {path} must hold arrays t, y and u_cmd (or u_applied); it holds "
+                f"{sorted(keys)}."
+            )
+        # The observer's model takes the commanded input; u_applied already contains the
+        # actuator faults, so it is used only when no command was recorded.
+        key = "u_cmd" if "u_cmd" in keys else "u_applied"
+        arrays = {k: np.asarray(data[k], dtype=float) for k in keys}
+    truth = None
+    if {"x", "eta", "fa", "fs"} <= keys:
+        truth = {k: arrays[k] for k in ("x", "eta", "fa", "fs")}
+    return arrays["t"], arrays["y"], arrays[key], key, truth
+
+
+@app.command()
+def observe(
+    system: SystemName = typer.Argument(..., help="Case study to observe."),
+    scenario: FaultScenarioName = typer.Option(FaultScenarioName.B, help="Fault scenario."),
+    law: Law = typer.Option(Law.md, help="Adaptation: mirror descent (md) or gradient (gd)."),
+    features: Features = typer.Option(Features.fixed, help="Fault-estimator features."),
+    noise: float = typer.Option(
+        0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
+    ),
+    seed: int = typer.Option(0, help="Seed of the measurement noise."),
+    horizon: float = typer.Option(60.0, help="Simulated time (s)."),
+    telemetry: Path | None = typer.Option(
+        None, help="Run offline on this .npz (t, y, u_cmd or u_applied) instead of simulating."
+    ),
+    substeps: int = typer.Option(1, help="Telemetry: observer steps per telemetry sample."),
+    window: float = typer.Option(4.0, help="Sliding window of the effectiveness estimate (s)."),
+    out: Path = typer.Option(..., help="Output folder (created if missing)."),
+) -> None:
+    """Estimate faults with the adaptive observer, co-simulated in closed loop or offline on
+    telemetry; write estimates.npz, estimates.png, metrics.json (and lyapunov.png)."""
+    import jax
+
+    from .. import casestudies
+    from ..decisions import effectiveness
+    from ..metrics import estimation_metrics
+    from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry
+    from ..plots import estimates_plot, lyapunov_plot
+
+    study = casestudies.get(system.value)
+    model = study.Spacecraft()
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with console.status("Designing the observer gain (contraction LMI)"):
+        observer = study.observer(model, law.value)
+        design = study.observer_design()
+    truth, fault_masks, input_key = None, None, "u_cmd"
+    if telemetry is None:
+        with console.status(
+            f"Co-simulating {system.value} scenario {scenario.value} with the {law.value} "
+            f"observer: {horizon:g} s (the first run includes compilation)"
+        ):
+            case = study.run_scenario(
+                scenario.value, horizon=horizon, noise_std=noise, seed=seed, observer=observer
+            )
+            traj = case.trajectory
+            run = from_trajectory(model, observer, traj).raise_if_diverged()
+        truth = {k: np.asarray(getattr(traj, k)) for k in ("x", "eta", "fa", "fs")}
+        chosen = study.scenario(scenario.value)
+        fault_masks = (
+            np.asarray(jax.vmap(chosen.actuator_active)(traj.t)),
+            np.asarray(jax.vmap(chosen.sensor_active)(traj.t)),
+        )
+    else:
+        t, y, u, input_key, truth = _load_telemetry(telemetry, model)
+        with console.status(f"Observing {telemetry} offline ({t.size} samples, {law.value})"):
+            run = observe_telemetry(model, observer, t, y, u, substeps=substeps)
+            run.raise_if_diverged()
+        if truth is not None:
+            fault_masks = (
+                (truth["eta"] != 1.0) | (truth["fa"] != 0.0),
+                truth["fs"] != 0.0,
+            )
+    estimates = run.arrays()
+    eta_hat = effectiveness(estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window)
+    np.savez_compressed(out / "estimates.npz", **estimates, eta_hat=eta_hat)
+    label = f"{system.value}, {law.value} law, " + (
+        f"scenario {scenario.value}" if telemetry is None else f"telemetry {telemetry.name}"
+    )
+    with console.status("Drawing estimates.png"):
+        estimates_plot(
+            model,
+            estimates,
+            truth,
+            eta_hat=eta_hat,
+            scale=180 / np.pi,
+            unit="deg",
+            input_unit="N m",
+            title=label,
+        ).savefig(out / "estimates.png", dpi=110)
+    summary = {
+        "system": system.value,
+        "mode": "co-simulated" if telemetry is None else "telemetry",
+        "scenario": scenario.value if telemetry is None else None,
+        "telemetry": None if telemetry is None else str(telemetry),
+        "input": input_key,
+        "law": law.value,
+        "features": features.value,
+        "noise_std": noise if telemetry is None else None,
+        "seed": seed if telemetry is None else None,
+        "n_samples": int(estimates["t"].size),
+        "missing_samples": int(estimates["missing"].sum()),
+        "eta_window_s": window,
+        "observer": {
+            **study.OBSERVER_DEFAULTS,
+            "input_scale": study.INPUT_SCALE,
+            "contraction_rate_per_s": design.rate,
+            "achieved_rate_per_s": design.achieved_rate,
+        },
+        "final_weights": {
+            "wa": np.asarray(run.state.wa[-1]).tolist(),
+            "ws": np.asarray(run.state.ws[-1]).tolist(),
+        },
+        "metrics": None,
+        "lyapunov": None,
+    }
+    if truth is not None:
+        if truth["x"].shape[0] != estimates["t"].size:
+            raise ValueError("the telemetry's truth arrays do not match its samples.")
+        summary["metrics"] = estimation_metrics(
+            estimates["t"],
+            fa=truth["fa"],
+            fa_hat=estimates["fa_hat"],
+            fa_active=fault_masks[0],
+            fs=truth["fs"],
+            fs_hat=estimates["fs_hat"],
+            fs_active=fault_masks[1],
+            x=truth["x"],
+            x_hat=estimates["x_hat"],
+            actuator_names=model.actuator_fault_names,
+            sensor_names=model.sensor_fault_names,
+            state_names=model.state_names,
+            eta=truth["eta"],
+            eta_hat=eta_hat,
+        )
+        with console.status("Lyapunov monitor"):
+            monitor = lyapunov_monitor(
+                model, observer, run, x=truth["x"], fa=truth["fa"], fs=truth["fs"]
+            )
+        summary["lyapunov"] = monitor.summary()
+        lyapunov_plot(monitor, title=f"Lyapunov monitor: {label}").savefig(
+            out / "lyapunov.png", dpi=110
+        )
+    summary.update(wall_s=time.perf_counter() - start, mirrorfdi_version=__version__)
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    console.print(
+        f"[green]wrote[/] {out}/estimates.npz, estimates.png, metrics.json"
+        + (", lyapunov.png" if truth is not None else "")
+        + f" ({estimates['t'].size} samples, {summary['wall_s']:.1f} s wall)"
+    )
+    if summary["metrics"] is not None:
+        for name, m in summary["metrics"]["actuators"].items():
+            e = m["eta_mean_abs_error_fault"]
+            console.print(
+                f"{name:>8}: |eta_hat - eta| while faulty "
+                + ("-" if e is None else f"{e:.3f}")
+                + f", peak healthy leakage {m['peak_healthy_leakage']:.3g} N m"
+            )
+
+
 def run() -> None:
     """Run the app; report the library's own errors as one clear line, exit status 1."""
     try:

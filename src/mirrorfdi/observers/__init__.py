@@ -8,3 +8,10 @@ from ._contraction import design_observer_gain as design_observer_gain
 from ._features import AbstractFeatures as AbstractFeatures
 from ._features import Constant as Constant
 from ._features import InputAndBias as InputAndBias
+from ._lyapunov import LyapunovMonitor as LyapunovMonitor
+from ._lyapunov import fit_envelope as fit_envelope
+from ._lyapunov import lyapunov_monitor as lyapunov_monitor
+from ._runs import ESTIMATE_ARRAYS as ESTIMATE_ARRAYS
+from ._runs import ObserverRun as ObserverRun
+from ._runs import from_trajectory as from_trajectory
+from ._runs import observe_telemetry as observe_telemetry

@@ -7,6 +7,7 @@ moved by `mirrorfdi.adaptation.weight_rate` on $z = G_f(\hat x)^T M L r$ and $E^
 """
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -24,10 +25,13 @@ class ObserverState(eqx.Module):
 
 
 class AdaptiveObserver(AbstractObserver):
-    """The observer with mirror-descent (or, with `Euclidean` maps, gradient) adaptation.
+    r"""The observer with mirror-descent (or, with `Euclidean` maps, gradient) adaptation.
 
     ``gain`` L (n_states, n_outputs) and ``metric`` M (n_states, n_states) come from the
     contraction design (or any stabilising choice); ``gamma_*`` are per-channel rates.
+    ``substeps`` RK4 steps integrate each sample interval: the elastic-net law is stiff where
+    a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
+    $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
     """
 
     gain: Float[Array, "n_states n_outputs"]
@@ -42,6 +46,7 @@ class AdaptiveObserver(AbstractObserver):
     sigma_s: Float[Array, ""]
     x_hat0: Float[Array, " n_states"]
     normalisation: Float[Array, ""] | None
+    substeps: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -58,6 +63,7 @@ class AdaptiveObserver(AbstractObserver):
         sigma_a=0.0,
         sigma_s=0.0,
         normalisation=None,
+        substeps: int = 1,
     ):
         self.gain = jnp.asarray(gain, dtype=float)
         n = self.gain.shape[0]
@@ -71,6 +77,9 @@ class AdaptiveObserver(AbstractObserver):
         self.sigma_s = jnp.asarray(sigma_s, dtype=float)
         self.x_hat0 = jnp.asarray(x_hat0, dtype=float)
         self.normalisation = None if normalisation is None else jnp.asarray(normalisation, float)
+        if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+            raise ValueError(f"substeps must be a positive int, got {substeps!r}.")
+        self.substeps = substeps
 
     def init(self, system, t0) -> ObserverState:
         del t0
@@ -117,4 +126,12 @@ class AdaptiveObserver(AbstractObserver):
         return ObserverState(x_hat=x_dot, wa=wa_dot, ws=ws_dot)
 
     def step(self, system, state: ObserverState, t, y, u, dt) -> ObserverState:
-        return RK4().step(lambda _t, s: self.rates(system, s, y, u), t, state, dt)
+        """``substeps`` RK4 steps over $[t, t + dt)$ with $y$ and $u$ held."""
+        h = dt / self.substeps
+
+        def one(i, s):
+            return RK4().step(lambda _t, s_: self.rates(system, s_, y, u), t + i * h, s, h)
+
+        if self.substeps == 1:
+            return one(0, state)
+        return jax.lax.fori_loop(0, self.substeps, one, state)

@@ -20,10 +20,16 @@ class AbstractFeatures(eqx.Module):
 
 
 class InputAndBias(AbstractFeatures):
-    """$\\phi = (u, 1)$: enough to represent a loss of effectiveness (weight $\\eta_i - 1$ on
-    $u_i$) and a constant bias, for any model."""
+    """$\\phi = (u / u_s, 1)$: enough to represent a loss of effectiveness (weight
+    $(\\eta_i - 1) u_s$ on $u_i / u_s$) and a constant bias, for any model.
+
+    ``input_scale`` $u_s$ (units of $u$) puts the input features on the scale of the bias
+    feature: the adaptation moves a weight at a rate proportional to its feature, so with
+    $u_s = 1$ and inputs of a few mN m (the spacecraft) the bias would absorb everything.
+    """
 
     n_inputs: int = eqx.field(static=True)
+    input_scale: float = eqx.field(static=True, default=1.0)
 
     @property
     def n_features(self) -> int:
@@ -31,7 +37,7 @@ class InputAndBias(AbstractFeatures):
 
     def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
         del x_hat
-        return jnp.concatenate([u, jnp.ones(1, dtype=u.dtype)])
+        return jnp.concatenate([u / self.input_scale, jnp.ones(1, dtype=u.dtype)])
 
 
 class Constant(AbstractFeatures):

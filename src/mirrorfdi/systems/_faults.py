@@ -32,6 +32,10 @@ class AbstractProfile(eqx.Module):
     def __call__(self, t: ScalarLike) -> Scalar:
         """The signal's value at time ``t`` (s)."""
 
+    def active(self, t: ScalarLike) -> jax.Array:
+        """Whether the fault acts at ``t`` (by default: wherever the signal is non-zero)."""
+        return self(t) != 0
+
     def __add__(self, other: "AbstractProfile") -> "SumProfile":
         if not isinstance(other, AbstractProfile):
             return NotImplemented
@@ -110,6 +114,9 @@ class SumProfile(AbstractProfile):
     def __call__(self, t: ScalarLike) -> Scalar:
         return sum((p(t) for p in self.parts[1:]), self.parts[0](t))
 
+    def active(self, t: ScalarLike) -> jax.Array:
+        return jnp.any(jnp.stack([p.active(t) for p in self.parts]))
+
     def __add__(self, other: AbstractProfile) -> "SumProfile":
         if not isinstance(other, AbstractProfile):
             return NotImplemented
@@ -186,6 +193,12 @@ def loss_of_effectiveness(
         period=1.0 if period is None else period,
         duty=1.0 if duty is None else duty,
     )
+
+
+def _active(profiles: tuple[AbstractProfile | None, ...], t: ScalarLike) -> jax.Array:
+    t = jnp.asarray(t, dtype=float)
+    flags = [jnp.zeros(t.shape, bool) if p is None else p.active(t) for p in profiles]
+    return jnp.stack(flags) if flags else jnp.zeros((0,), dtype=bool)
 
 
 def _evaluate(profiles: tuple[AbstractProfile | None, ...], t: ScalarLike) -> jax.Array:
@@ -270,3 +283,11 @@ class FaultScenario(eqx.Module):
     def fs(self, t: ScalarLike) -> jax.Array:
         """Sensor fault $f_s(t)$, shape (n_sensor_faults,)."""
         return _evaluate(self.sensor, t)
+
+    def actuator_active(self, t: ScalarLike) -> jax.Array:
+        """Which actuator channels are faulty at ``t`` (loss or bias inside its window)."""
+        return _active(self.effectiveness_loss, t) | _active(self.actuator_bias, t)
+
+    def sensor_active(self, t: ScalarLike) -> jax.Array:
+        """Which sensor channels are faulty at ``t`` (inside the fault's window)."""
+        return _active(self.sensor, t)

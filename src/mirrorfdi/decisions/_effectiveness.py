@@ -1,0 +1,55 @@
+r"""Actuator effectiveness from the fault estimate over a trailing window (SPEC section 5).
+
+A loss of effectiveness makes $f_{a,i} = (\eta_i - 1)u_i$, so over the window
+$[t_k - T, t_k]$ the least-squares effectiveness is
+
+$$\hat\eta_i(t_k) = 1 + \frac{\sum_j \hat f_{a,i}(t_j)\,u_i(t_j)}{\sum_j u_i(t_j)^2}.$$
+
+The window is causal: at $t_k$ it uses samples up to $t_k$ only.
+"""
+
+import numpy as np
+from jaxtyping import Float
+
+from .._core.errors import ShapeError
+
+
+def effectiveness(
+    t: Float[np.ndarray, " N"],
+    u: Float[np.ndarray, "N m"],
+    fa_hat: Float[np.ndarray, "N m"],
+    *,
+    window: float,
+    min_energy: float = 1e-6,
+) -> Float[np.ndarray, "N m"]:
+    r"""$\hat\eta$ (N, m) at each sample, over a trailing ``window`` (s).
+
+    Until a full window has elapsed the available samples are used. Where a channel's input
+    energy in the window is below ``min_energy`` times its largest window energy the ratio
+    is meaningless, and the last meaningful value is held (1 before the first one).
+    """
+    t, u, fa_hat = (np.asarray(a, dtype=float) for a in (t, u, fa_hat))
+    if t.ndim != 1 or u.shape != fa_hat.shape or u.shape[:1] != t.shape:
+        raise ShapeError(
+            f"expected t (N,), u and fa_hat (N, m) alike; got {t.shape}, {u.shape}, {fa_hat.shape}."
+        )
+    if len(t) < 2:
+        return np.ones_like(u)
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    if not window >= dt:
+        raise ValueError(f"window must be at least one sample ({dt:g} s), got {window!r} s.")
+    n = int(round(window / dt))
+
+    def trailing(a):
+        c = np.concatenate([np.zeros((1, a.shape[1])), np.cumsum(a, axis=0)])
+        start = np.maximum(np.arange(1, len(a) + 1) - n, 0)
+        return c[1:] - c[start]
+
+    num, energy = trailing(fa_hat * u), trailing(u * u)
+    valid = energy > min_energy * energy.max(axis=0, keepdims=True)
+    ratio = np.where(valid, num / np.where(valid, energy, 1.0), np.nan)
+    # hold the last meaningful value over the gaps (and 0, i.e. eta = 1, before any)
+    index = np.where(valid, np.arange(len(t))[:, None], -1)
+    last = np.maximum.accumulate(index, axis=0)
+    held = np.take_along_axis(np.nan_to_num(ratio), np.maximum(last, 0), axis=0)
+    return 1.0 + np.where(last >= 0, held, 0.0)

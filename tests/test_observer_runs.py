@@ -1,0 +1,193 @@
+"""Offline telemetry mode against co-simulation, the effectiveness window, the metrics and
+the Lyapunov monitor."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mirrorfdi import ShapeError
+from mirrorfdi.casestudies import spacecraft as sc
+from mirrorfdi.decisions import effectiveness
+from mirrorfdi.metrics import estimation_metrics
+from mirrorfdi.observers import (
+    fit_envelope,
+    from_trajectory,
+    lyapunov_monitor,
+    observe_telemetry,
+)
+from mirrorfdi.simulation import simulate
+
+SYSTEM = sc.Spacecraft()
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """Four seconds of scenario B shifted to the faulty part (from 18 s), co-simulated with
+    the case-study MD observer at 4 RK4 sub-steps per sample."""
+    observer = sc.observer(SYSTEM, "md", substeps=4)
+    reference = sc.SinusoidalReference()
+    traj = simulate(
+        SYSTEM,
+        sc.AttitudePD(SYSTEM),
+        sc.scenario("B"),
+        reference.state(18.0),
+        dt=1e-3,
+        n_steps=4000,
+        t0=18.0,
+        observer=observer,
+    ).raise_if_diverged()
+    return observer, traj
+
+
+def test_offline_mode_gives_the_co_simulated_estimates(recorded):
+    observer, traj = recorded
+    co = from_trajectory(SYSTEM, observer, traj)
+    off = observe_telemetry(SYSTEM, observer, traj.t, traj.y, traj.u_cmd)
+    # the same RK4 steps on the same held (u_k, y_k): equal up to XLA's reassociation
+    for name in ("x_hat", "fa_hat", "fs_hat", "r"):
+        np.testing.assert_allclose(getattr(off, name), getattr(co, name), rtol=0, atol=1e-14)
+    assert not np.asarray(off.missing).any()
+    # two telemetry sub-steps of an observer taking two RK4 steps each are the same four
+    # RK4 steps (the observer's field does not depend on t)
+    halved = sc.observer(SYSTEM, "md", substeps=2)
+    off2 = observe_telemetry(SYSTEM, halved, traj.t, traj.y, traj.u_cmd, substeps=2)
+    np.testing.assert_allclose(off2.fs_hat, co.fs_hat, rtol=0, atol=1e-14)
+
+
+def test_missing_rows_are_held_and_flagged(recorded):
+    observer, traj = recorded
+    y, u = np.array(traj.y), np.array(traj.u_cmd)
+    gaps = [100, 101, 102, 2500, 3999]
+    y_gappy, u_gappy = y.copy(), u.copy()
+    y_gappy[gaps[:3], 2] = np.nan  # a dropped attitude channel
+    u_gappy[gaps[3:], :] = np.nan  # lost command telemetry
+    run = observe_telemetry(SYSTEM, observer, traj.t, y_gappy, u_gappy)
+    np.testing.assert_array_equal(np.flatnonzero(run.missing), gaps)
+    # what it did is exactly running on the rows with the last complete one repeated
+    for k in gaps:
+        y[k], u[k] = y[k - 1 if k - 1 not in gaps else gaps[0] - 1], u[k - 1]
+    y[101] = y[102] = y[99]
+    held = observe_telemetry(SYSTEM, observer, traj.t, y, u)
+    np.testing.assert_array_equal(run.x_hat, held.x_hat)
+    assert np.isfinite(np.asarray(run.fs_hat)).all()
+
+
+def test_bad_telemetry_is_rejected_with_the_reason(recorded):
+    observer, traj = recorded
+    t, y, u = np.array(traj.t), np.array(traj.y), np.array(traj.u_cmd)
+    jittered = t.copy()
+    jittered[1234] += 2e-4
+    with pytest.raises(ValueError, match=r"fixed sample rate.*t\[1234\] - t\[1233\]"):
+        observe_telemetry(SYSTEM, observer, jittered, y, u)
+    dropped = np.delete(np.arange(t.size), 500)
+    with pytest.raises(ValueError, match="fixed sample rate"):
+        observe_telemetry(SYSTEM, observer, t[dropped], y[dropped], u[dropped])
+    y_first = y.copy()
+    y_first[0, 0] = np.nan
+    with pytest.raises(ValueError, match="first telemetry row"):
+        observe_telemetry(SYSTEM, observer, t, y_first, u)
+    with pytest.raises(ShapeError, match=r"telemetry u must have shape \(4001, 4\)"):
+        observe_telemetry(SYSTEM, observer, t, y, u[:, :3])
+    with pytest.raises(ValueError, match="substeps"):
+        observe_telemetry(SYSTEM, observer, t, y, u, substeps=0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    eta=st.lists(st.floats(0.05, 1.0), min_size=2, max_size=2),
+    window=st.floats(0.5, 3.0),
+)
+def test_effectiveness_recovers_a_constant_loss_exactly(eta, window):
+    t = np.arange(0.0, 8.0, 0.01)
+    u = np.stack([np.sin(1.3 * t) + 0.2, np.cos(0.7 * t)], axis=1)
+    fa = (np.asarray(eta) - 1.0) * u
+    est = effectiveness(t, u, fa, window=window)
+    # from the first sample with input energy on, the ratio is exact (rounding only)
+    np.testing.assert_allclose(est[1:], np.broadcast_to(eta, est[1:].shape), atol=1e-12)
+
+
+def test_effectiveness_window_is_causal_and_holds_over_zero_input():
+    t = np.arange(0.0, 10.0, 0.01)
+    u = np.where(((t > 4) & (t < 6))[:, None], 0.0, np.sin(t)[:, None] + 1.5)
+    eta = np.where(t < 5, 0.4, 0.8)[:, None]
+    est = effectiveness(t, u, (eta - 1) * u, window=1.0)
+    before = t < 4
+    np.testing.assert_allclose(est[before], 0.4, atol=1e-12)
+    # no input over [4, 6]: the window empties, and the last value (0.4) is held
+    silent = (t > 5.01) & (t < 6)
+    np.testing.assert_allclose(est[silent], 0.4, atol=1e-12)
+    np.testing.assert_allclose(est[t > 7.01], 0.8, atol=1e-12)
+    # changing the future does not change the past
+    later = (eta - 1) * u
+    later[t > 8] *= 3
+    np.testing.assert_array_equal(effectiveness(t, u, later, window=1.0)[t <= 8], est[t <= 8])
+    with pytest.raises(ValueError, match="at least one sample"):
+        effectiveness(t, u, u, window=1e-3)
+
+
+def test_metrics_against_hand_computed_values():
+    t = np.arange(5) * 0.5
+    fa = np.array([[0, 0, 1, 1, 0]], float).T
+    fa_hat = np.array([[0.1, -0.2, 0.5, 1.0, 0.3]]).T
+    active = fa != 0
+    x, x_hat = np.zeros((5, 1)), np.array([[1.0, -1.0, 1.0, -1.0, 1.0]]).T
+    m = estimation_metrics(
+        t,
+        fa=fa,
+        fa_hat=fa_hat,
+        fa_active=active,
+        fs=np.zeros((5, 1)),
+        fs_hat=np.zeros((5, 1)),
+        fs_active=np.zeros((5, 1), bool),
+        x=x,
+        x_hat=x_hat,
+        actuator_names=["w"],
+        sensor_names=["s"],
+        state_names=["q"],
+        eta=1 + fa,
+        eta_hat=1 + fa_hat,
+        eta_band=0.1,
+    )
+    w = m["actuators"]["w"]
+    assert w["rmse_fault"] == pytest.approx(np.sqrt((0.25 + 0) / 2))
+    assert w["rmse_healthy"] == pytest.approx(np.sqrt((0.01 + 0.04 + 0.09) / 3))
+    assert w["peak_healthy_leakage"] == pytest.approx(0.3)
+    assert w["fault_time_s"] == pytest.approx(1.0)
+    assert w["eta_mean_abs_error_fault"] == pytest.approx(0.25)
+    assert w["eta_time_to_band_0.1_s"] == pytest.approx(0.5)
+    assert m["sensors"]["s"]["rmse_fault"] is None
+    assert m["states"]["q"]["rmse"] == pytest.approx(1.0)
+
+
+def test_envelope_of_an_exponential_is_the_exponential():
+    t = np.linspace(0, 5, 501)
+    a, c, envelope = fit_envelope(t, 3.0 * np.exp(-1.7 * t) + 0.0)
+    # the grid holds rates within 6 % of each other; the best one is the nearest below
+    assert 1.7 / 1.06 <= a <= 1.7 * 1.0001
+    assert c / a < 0.02 * 3.0
+    v = 3.0 * np.exp(-1.7 * t) + 0.2 * np.sin(5 * t) ** 2
+    a, c, envelope = fit_envelope(t, v)
+    assert (envelope >= v - 1e-15).all()
+
+
+def test_lyapunov_monitor_matches_its_definition_for_gradient_descent():
+    observer = sc.observer(SYSTEM, "gd", substeps=1)
+    traj = sc.run_scenario("A", horizon=3.0, observer=observer, save_every=10).trajectory
+    run = from_trajectory(SYSTEM, observer, traj)
+    mon = lyapunov_monitor(SYSTEM, observer, run, x=traj.x, fa=traj.fa, fs=traj.fs)
+    e = np.asarray(run.x_hat - traj.x)
+    state = 0.5 * np.einsum("ni,ij,nj->n", e, observer.metric, e)
+    # Euclidean map: D(w* || w) = ||w* - w||^2 / 2, weighted by 1 / gamma per channel
+    wa, ws = np.asarray(run.state.wa), np.asarray(run.state.ws)
+    act = (0.5 * ((mon.wa_star[None] - wa) ** 2).sum(1) / np.asarray(observer.gamma_a)).sum(1)
+    sen = (0.5 * ((mon.ws_star[None] - ws) ** 2).sum(1) / np.asarray(observer.gamma_s)).sum(1)
+    np.testing.assert_allclose(mon.V, state + act + sen, rtol=1e-12, atol=1e-300)
+    # the hindsight weights are the least-squares fit on the features the observer saw
+    phi = np.concatenate([np.asarray(run.u) / sc.INPUT_SCALE, np.ones((len(e), 1))], axis=1)
+    np.testing.assert_allclose(
+        mon.wa_star, np.linalg.lstsq(phi, np.asarray(traj.fa), rcond=None)[0], atol=1e-12
+    )
+    assert (mon.envelope >= mon.V - 1e-18).all()
+    assert jnp.shape(mon.V) == (traj.t.size,)
