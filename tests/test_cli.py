@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from mirrorfdi.cli._app import app
@@ -139,3 +140,95 @@ def test_windowed_isolability_writes_windowed_json(tmp_path):
     for p in data["parameters"].values():
         assert {"angle_deg", "crlb_std", "crlb_std_single"} <= set(p)
     assert data["rank"] == 7 and data["n_samples"] == 101 and data["condition_number"] > 1
+
+
+def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
+    horizon = ["--horizon", "12"]
+    out = tmp_path / "obs"
+    result = runner.invoke(
+        app,
+        [
+            "observe",
+            "spacecraft",
+            "--scenario",
+            "A",
+            "--law",
+            "md",
+            "--features",
+            "fixed",
+            "--out",
+            str(out),
+            *horizon,
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    with np.load(out / "estimates.npz") as f:
+        est = dict(f)
+    n = 12001
+    for name, shape in {
+        "t": (n,),
+        "x_hat": (n, 6),
+        "fa_hat": (n, 4),
+        "fs_hat": (n, 3),
+        "eta_hat": (n, 4),
+        "r": (n, 6),
+    }.items():
+        assert est[name].shape == shape, name
+    summary = json.loads((out / "metrics.json").read_text())
+    wheel3 = summary["metrics"]["actuators"]["wheel 3"]
+    assert wheel3["fault_time_s"] == pytest.approx(2.001)  # wheel 3 faulty from 10 s
+    assert summary["metrics"]["actuators"]["wheel 2"]["rmse_fault"] is None  # from 20 s
+    assert set(summary["metrics"]["states"]) == {
+        "roll",
+        "pitch",
+        "yaw",
+        "roll rate",
+        "pitch rate",
+        "yaw rate",
+    }
+    assert summary["lyapunov"]["V0"] > 0
+    for figure in ("estimates.png", "lyapunov.png"):
+        assert (out / figure).stat().st_size > 10_000
+    # the same run recorded by `simulate` and observed offline gives the same estimates
+    sim = tmp_path / "sim"
+    assert (
+        runner.invoke(
+            app, ["simulate", "spacecraft", "--scenario", "A", "--out", str(sim), *horizon]
+        ).exit_code
+        == 0
+    )
+    off = tmp_path / "off"
+    result = runner.invoke(
+        app,
+        ["observe", "spacecraft", "--telemetry", str(sim / "trajectory.npz"), "--out", str(off)],
+    )
+    assert result.exit_code == 0, result.output
+    with np.load(off / "estimates.npz") as f:
+        replay = dict(f)
+    # Not bit for bit: `simulate` compiles the plant without the observer, and XLA's fusion
+    # changes the last bits of y; the stiff onset of the MD law amplifies those 1e-16 to
+    # about 1e-10 rad over 12 s (measured 7e-11), still far below any physical scale.
+    for name in ("x_hat", "fa_hat", "fs_hat"):
+        np.testing.assert_allclose(replay[name], est[name], rtol=0, atol=1e-9)
+    # eta_hat divides by the window's input energy, tiny in the first samples
+    np.testing.assert_allclose(replay["eta_hat"], est["eta_hat"], rtol=0, atol=1e-6)
+    offline = json.loads((off / "metrics.json").read_text())
+    assert offline["mode"] == "telemetry" and offline["input"] == "u_cmd"
+
+
+def test_observe_rejects_bad_telemetry_in_one_line(tmp_path):
+    t = np.arange(0, 1, 1e-2)
+    t[7] += 3e-3
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, t=t, y=np.zeros((t.size, 6)), u_cmd=np.zeros((t.size, 4)))
+    result = runner.invoke(
+        app, ["observe", "spacecraft", "--telemetry", str(bad), "--out", str(tmp_path / "o")]
+    )
+    assert result.exit_code != 0
+    assert "fixed sample rate" in str(result.exception) + result.output
+    nokeys = tmp_path / "nokeys.npz"
+    np.savez(nokeys, t=np.arange(3.0))
+    result = runner.invoke(
+        app, ["observe", "spacecraft", "--telemetry", str(nokeys), "--out", str(tmp_path / "o")]
+    )
+    assert "must hold arrays t, y and u_cmd" in str(result.exception) + result.output

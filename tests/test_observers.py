@@ -1,6 +1,7 @@
 """The adaptive observer, co-simulated in the closed loop through the simulator's slot."""
 
 import jax.numpy as jnp
+import pytest
 import numpy as np
 
 from mirrorfdi.adaptation import ElasticNet
@@ -83,3 +84,72 @@ def test_a_yaw_offset_is_absorbed_as_a_yaw_sensor_bias():
     assert abs(err[2]) > 1e-4  # yaw error persists
     # and the yaw "bias" estimate explains it: h(x_hat) + fs_hat = y means fs_hat = -err
     np.testing.assert_allclose(ws[2], -err[2], rtol=1e-2)
+
+
+def test_designed_rate_bounds_the_state_error_without_faults():
+    # Zero faults, adaptation off (the exact features represent zero with zero weights):
+    # the error dynamics contract in the metric M at the LMI's rate, so
+    # ||e(t)||_M <= exp(-lambda t) ||e(0)||_M, up to the half-sample lag of the sampled-data
+    # observer (~|x'| dt / 2 <= 2e-5, see the first test).
+    design = sc.observer_design()
+    system = sc.Spacecraft()
+    observer = sc.observer(system, "md", gamma_a=0.0, gamma_s=0.0, substeps=1)
+    traj = sc.run_scenario("nominal", horizon=2.0, observer=observer, save_every=10).trajectory
+    e = np.asarray(traj.observer.x_hat - traj.x)
+    norm = np.sqrt(np.einsum("ni,ij,nj->n", e, design.metric, e))
+    t = np.asarray(traj.t)
+    bound = np.exp(-design.rate * t) * norm[0] * (1 + 1e-9) + 5e-5
+    assert (norm <= bound).all()
+    # and the bound is not loose: the error does decay by the designed factor over 1 s
+    assert norm[t == 1.0][0] < 2 * np.exp(-design.rate) * norm[0]
+    assert np.abs(np.asarray(traj.observer.wa)).max() == 0.0
+
+
+@pytest.fixture(scope="module")
+def scenario_a():
+    """Scenario A co-simulated with the case-study observer, MD and GD, and eta_hat over the
+    default 4 s window."""
+    from mirrorfdi.decisions import effectiveness
+    from mirrorfdi.observers import from_trajectory
+
+    system = sc.Spacecraft()
+    out = {}
+    for law in ("md", "gd"):
+        observer = sc.observer(system, law)
+        traj = sc.run_scenario("A", observer=observer, save_every=10).trajectory
+        run = from_trajectory(system, observer, traj)
+        eta_hat = effectiveness(run.t, run.u, run.fa_hat, window=4.0)
+        out[law] = (np.asarray(traj.t), eta_hat, np.asarray(traj.eta))
+    return out
+
+
+def _between(t, a, b):
+    return (t >= a) & (t <= b)
+
+
+@pytest.mark.parametrize("law", ["md", "gd"])
+def test_both_laws_identify_the_effectiveness_of_wheels_2_and_3(scenario_a, law):
+    t, eta_hat, _ = scenario_a[law]
+    both = _between(t, 25.0, 35.0)  # both faults on, 5 s after the second onset
+    median = np.median(eta_hat[both], axis=0)
+    # measured: MD 0.248 / 0.505, GD 0.273 / 0.500
+    assert abs(median[1] - 0.25) < 0.03 and abs(median[2] - 0.5) < 0.03
+
+
+def test_mirror_descent_keeps_the_estimate_in_band_and_off_healthy_wheels(scenario_a):
+    t, md, eta = scenario_a["md"]
+    # measured: wheel 3 stays within 0.05 from 10.9 s after its onset (t = 20.9 s; wheel 2's
+    # onset disturbs it before), wheel 2 from 14.5 s after its onset (after wheel 3 recovers)
+    assert np.abs(md[_between(t, 21.0, 31.0), 2] - 0.5).max() < 0.05
+    assert np.abs(md[_between(t, 35.0, 46.0), 1] - 0.25).max() < 0.05
+    # GD cannot move along the wheels' null direction and smears the faults over healthy
+    # wheels; measured mean |eta_hat - eta| over [12, 55] s: MD 0.055, GD 0.24 (all wheels)
+    _, gd, _ = scenario_a["gd"]
+    window = _between(t, 12.0, 55.0)
+    md_error = np.abs(md[window] - eta[window]).mean()
+    gd_error = np.abs(gd[window] - eta[window]).mean()
+    assert md_error < 0.5 * gd_error
+    healthy = [0, 3]
+    assert (
+        np.abs(md[window][:, healthy] - 1).mean() < 0.05 < np.abs(gd[window][:, healthy] - 1).mean()
+    )

@@ -405,6 +405,7 @@ def observe(
             state_names=model.state_names,
             eta=truth["eta"],
             eta_hat=eta_hat,
+            eta_lag=window,
         )
         with console.status("Lyapunov monitor"):
             monitor = lyapunov_monitor(

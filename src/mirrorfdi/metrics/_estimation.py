@@ -21,14 +21,16 @@ def _peak(a):
     return float(np.abs(a).max()) if a.size else None
 
 
-def _settling_time(t, error, active, band):
+def _settling_time(t, error, active, band, lag=0.0):
     """Seconds from the first faulty sample until |error| stays within ``band`` while the
-    fault lasts (the first fault window only), or ``None`` if it never does."""
+    fault lasts (the first fault window only, less its last ``lag`` s: a windowed estimate
+    cannot see the recovery sooner), or ``None`` if it never does."""
     onset = np.flatnonzero(active)
     if not onset.size:
         return None
     k0 = onset[0]
     end = k0 + (np.argmin(active[k0:]) if not active[k0:].all() else len(active) - k0)
+    end = k0 + max(int(np.searchsorted(t[k0:end], t[end - 1] - lag, side="right")), 1)
     outside = np.abs(error[k0:end]) > band
     if not outside.any():
         return 0.0
@@ -69,9 +71,12 @@ def estimation_metrics(
     eta=None,
     eta_hat=None,
     eta_band: float = 0.05,
+    eta_lag: float = 0.0,
 ) -> dict:
     """Metrics as a JSON-ready dict ``{"actuators": {name: {...}}, "sensors": {...},
-    "states": {name: {"rmse": ...}}}``; arrays (N, channels), ``*_active`` boolean."""
+    "states": {name: {"rmse": ...}}}``; arrays (N, channels), ``*_active`` boolean.
+    ``eta_lag`` (s, e.g. the effectiveness window) is left out at the end of a fault window
+    when timing the entry into the ``eta_band``."""
     t = np.asarray(t, dtype=float)
     arrays = {
         "fa": fa,
@@ -110,7 +115,7 @@ def estimation_metrics(
             err = eta_hat[:, i] - eta[:, i]
             m["eta_mean_abs_error_fault"] = float(np.abs(err[on]).mean()) if on.any() else None
             m["eta_peak_abs_error_healthy"] = _peak(err[~on])
-            m[f"eta_time_to_band_{eta_band:g}_s"] = _settling_time(t, err, on, eta_band)
+            m[f"eta_time_to_band_{eta_band:g}_s"] = _settling_time(t, err, on, eta_band, eta_lag)
     err = arrays["x_hat"] - arrays["x"]
     states = {name: {"rmse": _rms(err[:, i])} for i, name in enumerate(state_names)}
     return {"actuators": actuators, "sensors": sensors, "states": states}
