@@ -1,8 +1,8 @@
 """The adaptive observer, co-simulated in the closed loop through the simulator's slot."""
 
 import jax.numpy as jnp
-import pytest
 import numpy as np
+import pytest
 
 from mirrorfdi.adaptation import ElasticNet
 from mirrorfdi.casestudies import spacecraft as sc
