@@ -2,9 +2,11 @@
 
 Measured side by side in one process on the same machine: the plain NumPy per-step loop of
 numpy_spacecraft.py, the JAX simulator on one run, and `vmap`-ped batches of 64 and 256 runs
-of scenario B. Each timing is the best of ``--repeats`` runs after compilation (the machine
-is shared; the minimum is the least disturbed). Other benchmark sections already in the
-file are kept.
+of scenario B; the same with the adaptive observer co-simulated (section ``observer``,
+against the plain NumPy observer of numpy_observer.py); the isolability Jacobians against
+SymPy. Each timing is the best of ``--repeats`` runs after compilation (the machine is shared;
+the minimum is the least disturbed). ``--only SECTION`` (repeatable) runs some sections; the
+other benchmark sections already in the file are kept.
 """
 
 import argparse
@@ -26,6 +28,7 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy_observer  # noqa: E402
 import numpy_spacecraft  # noqa: E402
 
 import mirrorfdi  # noqa: E402
@@ -139,6 +142,101 @@ def bench_simulate(repeats: int, quick: bool) -> dict:
     return out
 
 
+def bench_observer(repeats: int, quick: bool) -> dict:
+    """Scenario B with the case study's observer (`sc.observer(system, "md")`, elastic-net
+    mirror descent) stepped every sample: the NumPy loop with numpy_observer.py, one JAX run
+    and a vmapped batch of 64 (roll sensor amplitude 0.5x to 1.5x), each also without the
+    observer, so its marginal cost per step shows."""
+    system = sc.Spacecraft()
+    controller = sc.AttitudePD(system)
+    x0 = sc.initial_state(system)
+    dt = 1e-3
+    save_every = 100
+    numpy_horizon, single_horizon, batch_horizon = (1.0, 10.0, 2.0) if quick else (5.0, 60.0, 10.0)
+    batch_size = 64
+    console.print("observer: contraction design (LMI) ...")
+    obs = sc.observer(system, "md")
+
+    console.print("observer: NumPy per-step loop, with and without the observer ...")
+    numpy_obs = numpy_observer.NumpyObserver(obs)  # parameters converted to NumPy once
+    numpy_repeats = max(1, repeats - 1)
+    numpy_s = best_of(
+        lambda: numpy_observer.simulate(numpy_obs, numpy_horizon, dt)[3], numpy_repeats
+    )
+    numpy_plain_s = best_of(lambda: numpy_spacecraft.simulate(numpy_horizon, dt)[1], numpy_repeats)
+
+    def run(amp, horizon, with_observer):
+        return simulate(
+            system,
+            controller,
+            scenario_b(amp),
+            x0,
+            dt=dt,
+            n_steps=round(horizon / dt),
+            observer=obs if with_observer else None,
+            save_every=save_every,
+        )
+
+    console.print("observer: JAX single run, with and without the observer ...")
+    start = time.perf_counter()
+    jax.block_until_ready(run(0.035, single_horizon, True))
+    first_s = time.perf_counter() - start
+    single_s = best_of(lambda: run(0.035, single_horizon, True), repeats)
+    compile_s = first_s - single_s
+    jax.block_until_ready(run(0.035, single_horizon, False))
+    single_plain_s = best_of(lambda: run(0.035, single_horizon, False), repeats)
+
+    console.print(f"observer: JAX batch of {batch_size}, with and without the observer ...")
+    amps = jnp.linspace(0.5, 1.5, batch_size) * 0.035
+    batch = {}
+    for with_observer in (True, False):
+        fn = eqx.filter_jit(eqx.filter_vmap(lambda a, w=with_observer: run(a, batch_horizon, w)))
+        jax.block_until_ready(fn(amps))
+        batch[with_observer] = best_of(lambda fn=fn: fn(amps), repeats)
+
+    def marginal_us(with_s, without_s, horizon, runs=1):
+        return 1e6 * (with_s - without_s) / (runs * round(horizon / dt))
+
+    out = {
+        "scenario": "B",
+        "law": "md",
+        "dt_s": dt,
+        "observer_substeps": int(getattr(obs, "substeps", 1)),  # RK4 steps per sample
+        "numpy_sim_s_per_s": numpy_horizon / numpy_s,
+        "numpy_observer_steps_per_s": round(numpy_horizon / dt) / numpy_s,
+        "numpy_no_observer_sim_s_per_s": numpy_horizon / numpy_plain_s,
+        "numpy_observer_marginal_us_per_step": marginal_us(numpy_s, numpy_plain_s, numpy_horizon),
+        "single_sim_s_per_s": single_horizon / single_s,
+        "single_observer_steps_per_s": round(single_horizon / dt) / single_s,
+        "single_no_observer_sim_s_per_s": single_horizon / single_plain_s,
+        "single_observer_marginal_us_per_step": marginal_us(
+            single_s, single_plain_s, single_horizon
+        ),
+        "batch64_sim_s_per_s_per_run": batch_size * batch_horizon / batch[True],
+        "batch64_observer_steps_per_s": batch_size * round(batch_horizon / dt) / batch[True],
+        "batch64_no_observer_sim_s_per_s_per_run": batch_size * batch_horizon / batch[False],
+        "batch64_observer_marginal_us_per_run_step": marginal_us(
+            batch[True], batch[False], batch_horizon, batch_size
+        ),
+        "compile_s": compile_s,
+        "notes": (
+            "sim_s_per_s and observer_steps_per_s are of the closed loop with the observer "
+            "(plant, controller and observer; one observer step of observer_substeps RK4 steps "
+            "per sample); no_observer_* the same loop without it; marginal_* = (with - without) "
+            "/ steps. JAX runs record every "
+            f"{save_every}th sample; horizons: numpy {numpy_horizon} s, single "
+            f"{single_horizon} s, batch {batch_horizon} s; best of {repeats} "
+            f"(numpy {numpy_repeats})"
+        ),
+    }
+    out["ratio_single_vs_numpy"] = out["single_sim_s_per_s"] / out["numpy_sim_s_per_s"]
+    out["ratio_batch64_vs_single"] = out["batch64_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
+    out["ratio_observer_slowdown_numpy"] = numpy_s / numpy_plain_s
+    out["ratio_observer_slowdown_single"] = single_s / single_plain_s
+    out["ratio_observer_slowdown_batch64"] = batch[True] / batch[False]
+    return out
+
+
 def bench_isolability(repeats: int, quick: bool) -> dict:
     """Jacobians of the order-3 output map per trajectory sample: JAX (jit + vmap) against
     the SymPy-lambdified map evaluated sample by sample, on the nominal trajectory."""
@@ -192,21 +290,36 @@ def bench_isolability(repeats: int, quick: bool) -> dict:
     }
 
 
+SECTIONS = {
+    "simulate": bench_simulate,
+    "observer": bench_observer,
+    "isolability": bench_isolability,
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/latest.json"))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="short horizons, for a smoke run")
+    parser.add_argument(
+        "--only",
+        action="append",
+        choices=list(SECTIONS),
+        metavar="SECTION",
+        help=f"run only this section (repeatable; one of {', '.join(SECTIONS)}); default: all",
+    )
     args = parser.parse_args()
+    sections = [name for name in SECTIONS if args.only is None or name in args.only]
 
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     results["machine"] = machine()
-    results["simulate"] = bench_simulate(args.repeats, args.quick)
-    results["isolability"] = bench_isolability(args.repeats, args.quick)
+    for name in sections:
+        results[name] = SECTIONS[name](args.repeats, args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
 
-    for section in ("simulate", "isolability"):
+    for section in sections:
         table = Table(title=f"{section} (written to {args.out})")
         table.add_column("key")
         table.add_column("value", justify="right")

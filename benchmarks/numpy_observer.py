@@ -1,0 +1,225 @@
+"""The case study's adaptive observer as plain NumPy, co-simulated in the scenario B loop.
+
+The same maths as `mirrorfdi.observers.AdaptiveObserver` on the spacecraft, written
+independently of the library's JAX code: only the observer's *parameters* are read from an
+`AdaptiveObserver` instance (converted to NumPy once), and the spacecraft model is the
+textbook one of numpy_spacecraft.py. It serves twice, like that file: as the speed reference
+of the `observer` benchmark section, and, in tests/test_numpy_observer.py, as an independent
+answer the JAX co-simulation must reproduce.
+
+The observer (state estimate x_hat, weights W_a, W_s, features phi_a = (u / u_s, 1) and
+phi_s = (1)):
+
+    fa_hat = W_a^T phi_a,   fs_hat = W_s^T phi_s,   r = y - (x_hat + E fs_hat),
+    x_hat' = f(x_hat) + g(x_hat) (u + fa_hat) + L r,
+    z = g(x_hat)^T M L r,
+    W_a' = gamma_a K_a^-1 (phi_a z^T) / (1 + |phi_a|^2 / c^2) - sigma_a W_a,
+    W_s' = gamma_s K_s^-1 (phi_s (E^T r)^T) / (1 + |phi_s|^2 / c^2) - sigma_s W_s,
+
+column by column, K_j the Hessian of the elastic-net potential
+beta/2 xi_j |w_j|^2 + alpha sqrt(|w_j|^2 + eps) (the identity for gradient descent), inverted
+in closed form. One sample is RK4 on the joint state (x_hat, W_a, W_s), packed into one flat
+vector (see `NumpyObserver`), with y and u held: ``substeps`` RK4 steps of dt / substeps, as
+the `AdaptiveObserver` is set (one where it has no such setting). A fair reference: arrays,
+constants precomputed once.
+"""
+
+import math
+
+import numpy as np
+from numpy_spacecraft import (
+    ALLOCATION,
+    AXES,
+    INERTIA_INV,
+    KD,
+    KP,
+    U_MAX,
+    eta,
+    reference,
+    rhs,
+    sensor_fault,
+)
+
+N_STATES, N_OUTPUTS, N_INPUTS, N_SENSOR = 6, 6, 4, 3
+PER_TORQUE = INERTIA_INV @ AXES  # body angular acceleration per unit wheel torque (3 x 4)
+
+
+def euler_rates_matrix(theta):
+    """W(theta) with theta' = W(theta) w: the textbook inverse of the 3-2-1 kinematics."""
+    sp, cp = math.sin(theta[0]), math.cos(theta[0])
+    tt, sec = math.tan(theta[1]), 1.0 / math.cos(theta[1])
+    return np.array([[1.0, sp * tt, cp * tt], [0.0, cp, -sp], [0.0, sp * sec, cp * sec]])
+
+
+def _map_columns(mirror_map, n_channels):
+    """Per-column (alpha, eps, beta xi) of a mirror map. The identity (`Euclidean`) is the
+    elastic net with alpha = 0 and beta xi = 1, for which the closed form below returns v
+    exactly (a = 1, no rank-one term)."""
+    name = type(mirror_map).__name__
+    if name == "Euclidean":
+        return np.zeros(n_channels), np.ones(n_channels), np.ones(n_channels)
+    if name == "ElasticNet":
+        beta_xi = float(mirror_map.beta) * np.asarray(mirror_map.xi, dtype=float)
+        if beta_xi.shape != (n_channels,):
+            raise ValueError(f"xi must have {n_channels} entries, got {beta_xi.shape}.")
+        return (
+            np.full(n_channels, float(mirror_map.alpha)),
+            np.full(n_channels, float(mirror_map.eps)),
+            beta_xi,
+        )
+    raise TypeError(f"no NumPy form of the mirror map {name}.")
+
+
+class NumpyObserver:
+    """The adaptive observer of the spacecraft, with parameters read from ``observer`` (an
+    `AdaptiveObserver` with `InputAndBias` actuator and `Constant` sensor features, as built
+    by `mirrorfdi.casestudies.spacecraft.observer`).
+
+    The two weight matrices are held as the columns of one (5 x 7) matrix W = [W_a | W_s],
+    W_s (1 x 3) in row 0 of the last three columns and zeros below it: the law and the
+    inverse Hessian are column by column, so one pass serves both, and the padding stays
+    exactly zero (its features are zero). The flat state is (x_hat, W row-major).
+    """
+
+    def __init__(self, observer):
+        features_a, features_s = observer.actuator_features, observer.sensor_features
+        if type(features_a).__name__ != "InputAndBias" or features_a.n_inputs != N_INPUTS:
+            raise TypeError(f"actuator features must be InputAndBias(4), got {features_a!r}.")
+        if type(features_s).__name__ != "Constant":
+            raise TypeError(f"sensor features must be Constant(), got {features_s!r}.")
+        self.input_scale = float(features_a.input_scale)
+        self.gain = np.asarray(observer.gain, dtype=float)
+        metric = np.asarray(observer.metric, dtype=float)
+        if self.gain.shape != (N_STATES, N_OUTPUTS) or metric.shape != (N_STATES, N_STATES):
+            raise ValueError(f"gain and metric must be 6 x 6, got {self.gain.shape}.")
+        # z = g^T M L r needs only rows 3:6 of M L (g is zero on the attitude rows).
+        self.metric_gain = (metric @ self.gain)[3:6]
+        gamma_a = np.asarray(observer.gamma_a, dtype=float)
+        gamma_s = np.asarray(observer.gamma_s, dtype=float)
+        self.sigma_a, self.sigma_s = float(observer.sigma_a), float(observer.sigma_s)
+        self.c2 = None if observer.normalisation is None else float(observer.normalisation) ** 2
+        self.x_hat0 = np.asarray(observer.x_hat0, dtype=float)
+        self.substeps = int(getattr(observer, "substeps", 1))  # RK4 steps per sample
+        self.n_a, self.n_s = N_INPUTS + 1, 1  # features per channel
+        self.rows, self.cols = self.n_a, N_INPUTS + N_SENSOR
+        # Per column of W: rate, sigma and the mirror map's constants.
+        self.gamma = np.concatenate([gamma_a, gamma_s])
+        self.sigma = np.concatenate(
+            [np.full(N_INPUTS, self.sigma_a), np.full(N_SENSOR, self.sigma_s)]
+        )
+        alpha_a, eps_a, beta_xi_a = _map_columns(observer.actuator_map, N_INPUTS)
+        alpha_s, eps_s, beta_xi_s = _map_columns(observer.sensor_map, N_SENSOR)
+        self.alpha = np.concatenate([alpha_a, alpha_s])
+        self.eps = np.concatenate([eps_a, eps_s])
+        self.beta_xi = np.concatenate([beta_xi_a, beta_xi_s])
+        self.alpha_eps = self.alpha * self.eps
+        self.size = N_STATES + self.rows * self.cols
+
+    def init(self):
+        """The flat joint state at the first sample: x_hat0 and zero weights."""
+        state = np.zeros(self.size)
+        state[:N_STATES] = self.x_hat0
+        return state
+
+    def pack(self, x_hat, wa, ws):
+        """The flat state of (x_hat, W_a, W_s)."""
+        w = np.zeros((self.rows, self.cols))
+        w[:, :N_INPUTS], w[: self.n_s, N_INPUTS:] = wa, ws
+        return np.concatenate([np.asarray(x_hat, dtype=float), w.ravel()])
+
+    def unpack(self, state):
+        """(x_hat, W_a, W_s) of a flat state, or of a stack of them (last axis flat)."""
+        lead = state.shape[:-1]
+        w = state[..., N_STATES:].reshape(*lead, self.rows, self.cols)
+        return state[..., :N_STATES], w[..., :, :N_INPUTS], w[..., : self.n_s, N_INPUTS:]
+
+    def inverse_hessian(self, w, v):
+        """Column j: K_j^-1 v_j, K_j = a_j I - b_j w_j w_j^T with s_j = sqrt(|w_j|^2 + eps_j),
+        a_j = beta xi_j + alpha_j / s_j, b_j = alpha_j / s_j^3 (Sherman-Morrison), where
+        a_j - b_j |w_j|^2 = beta xi_j + alpha_j eps_j / s_j^3 is written without cancellation."""
+        s = np.sqrt((w * w).sum(axis=0) + self.eps)
+        s3 = s * s * s
+        coef = (self.alpha / s3) * (w * v).sum(axis=0) / (self.beta_xi + self.alpha_eps / s3)
+        return (v + coef * w) / (self.beta_xi + self.alpha / s)
+
+    def rates(self, state, y, u, phi_a, features, column_scale):
+        """The joint vector field with y, u held. ``features`` (5 x 7) holds each column's
+        feature vector and ``column_scale`` its normalisation: they depend on u only (not on
+        x_hat), so the step computes them once."""
+        x_hat = state[:N_STATES]
+        w = state[N_STATES:].reshape(self.rows, self.cols)
+        fa_hat = phi_a @ w[:, :N_INPUTS]
+        r = y - x_hat
+        r[:3] -= w[0, N_INPUTS:]  # fs_hat = W_s^T (1)
+        x_dot = rhs(x_hat, AXES @ (u + fa_hat)) + self.gain @ r
+        # g(x)^T v = PER_TORQUE^T W(theta)^T v[3:6]
+        z = PER_TORQUE.T @ (euler_rates_matrix(x_hat).T @ (self.metric_gain @ r))
+        error = np.concatenate([z, r[:3]])  # z for the actuator columns, E^T r for the sensor
+        w_dot = column_scale * self.inverse_hessian(w, features * (self.gamma * error))
+        w_dot -= self.sigma * w
+        return np.concatenate([x_dot, w_dot.ravel()])
+
+    def step(self, state, y, u, dt):
+        """``substeps`` RK4 steps of dt / substeps with y and u held (one by default)."""
+        phi_a = np.append(u / self.input_scale, 1.0)
+        features = np.zeros((self.rows, self.cols))
+        features[:, :N_INPUTS] = phi_a[:, None]
+        features[0, N_INPUTS:] = 1.0  # phi_s = (1)
+        if self.c2 is None:
+            column_scale = 1.0
+        else:
+            column_scale = np.concatenate(
+                [
+                    np.full(N_INPUTS, 1.0 / (1.0 + (phi_a @ phi_a) / self.c2)),
+                    np.full(N_SENSOR, 1.0 / (1.0 + 1.0 / self.c2)),
+                ]
+            )
+        args = (y, u, phi_a, features, column_scale)
+        h = dt / self.substeps
+        half = 0.5 * h
+        for _ in range(self.substeps):
+            k1 = self.rates(state, *args)
+            k2 = self.rates(state + half * k1, *args)
+            k3 = self.rates(state + half * k2, *args)
+            k4 = self.rates(state + h * k3, *args)
+            state = state + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        return state
+
+
+def simulate(observer, horizon: float = 60.0, dt: float = 1e-3, *, t0: float = 0.0, x0=None):
+    """Scenario B closed loop with ``observer`` (a `NumpyObserver`) stepped every sample.
+
+    The simulator's sampled-data convention: at t_k = t0 + k dt measure y_k, command u_k,
+    then step the plant (u_k and the faults held) and the observer (y_k, u_k held). The plant
+    starts at ``x0`` (default: the reference state at t0), the observer at its own start.
+    Returns (t, x, u_cmd, obs) at every sample, obs the flat observer state *before* the step
+    at that sample (`NumpyObserver.unpack` splits it).
+    """
+    n = round(horizon / dt)
+    if x0 is None:
+        ref0, dref0 = reference(t0)
+        x0 = np.concatenate([ref0, dref0])
+    x = np.array(x0, dtype=float)
+    xo = observer.init()
+    ts = np.empty(n + 1)
+    xs = np.empty((n + 1, 6))
+    us = np.empty((n + 1, 4))
+    obs = np.empty((n + 1, observer.size))
+    for k in range(n + 1):
+        t = t0 + k * dt
+        y = x.copy()
+        y[:3] += sensor_fault(t)
+        ref, dref = reference(t)
+        tau = KP * (ref - y[:3]) + KD * (dref - y[3:6])
+        u = np.clip(ALLOCATION @ tau, -U_MAX, U_MAX)
+        torque = AXES @ (eta(t) * u)
+        ts[k], xs[k], us[k], obs[k] = t, x, u, xo
+        if k == n:
+            break  # the last sample is recorded, its step discarded
+        k1 = rhs(x, torque)
+        k2 = rhs(x + 0.5 * dt * k1, torque)
+        k3 = rhs(x + 0.5 * dt * k2, torque)
+        k4 = rhs(x + dt * k3, torque)
+        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        xo = observer.step(xo, y, u, dt)
+    return ts, xs, us, obs
