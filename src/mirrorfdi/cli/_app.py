@@ -241,12 +241,6 @@ def isolability(
     )
 
 
-class FaultScenarioName(enum.StrEnum):
-    nominal = "nominal"
-    A = "A"
-    B = "B"
-
-
 class Law(enum.StrEnum):
     md = "md"
     gd = "gd"
@@ -285,7 +279,7 @@ def _load_telemetry(path: Path, system):
 @app.command()
 def observe(
     system: SystemName = typer.Argument(..., help="Case study to observe."),
-    scenario: FaultScenarioName = typer.Option(FaultScenarioName.B, help="Fault scenario."),
+    scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
     law: Law = typer.Option(Law.md, help="Adaptation: mirror descent (md) or gradient (gd)."),
     features: Features = typer.Option(Features.fixed, help="Fault-estimator features."),
     noise: float = typer.Option(
