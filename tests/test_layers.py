@@ -13,6 +13,7 @@ ORDER = [
     "geometry",
     "adaptation",
     "observers",
+    "learning",
     "decisions",
     "metrics",
     "plots",

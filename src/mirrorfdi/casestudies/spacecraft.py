@@ -18,7 +18,9 @@ Everything here is specific to the case study; no generic module imports it.
 """
 
 import functools
+import json
 import math
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -67,6 +69,9 @@ OBSERVER_DEFAULTS = {
     "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
 }
 LAWS = ("md", "gd")
+FEATURES = ("learned", "fixed")
+#: The trained estimators shipped with the package (`mirrorfdi train spacecraft` rewrites them).
+TRAINED_DIR = Path(__file__).resolve().parent / "trained" / "spacecraft"
 
 
 def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
@@ -381,10 +386,20 @@ def observer_design(rate: float = OBSERVER_RATE):
     return design_observer_gain(Spacecraft(), samples.x, samples.u_cmd, rate=rate)
 
 
-def observer(system: Spacecraft | None = None, law: str = "md", **overrides):
+def observer(
+    system: Spacecraft | None = None,
+    law: str = "md",
+    features: str = "fixed",
+    *,
+    trained: Path | None = None,
+    **overrides,
+):
     r"""The case study's adaptive observer with fixed features.
 
-    Actuators: $\phi_a = (u / u_s, 1)$ with $u_s$ = `INPUT_SCALE`; sensors: $\phi_s = 1$.
+    ``features="fixed"``: actuators $\phi_a = (u / u_s, 1)$ with $u_s$ = `INPUT_SCALE`,
+    sensors $\phi_s = 1$; ``"learned"``: the trained networks' features from ``trained``
+    (default: the estimators shipped in `TRAINED_DIR`), with their trained last layer as
+    the prior when the training mode gives one.
     ``law`` ``"md"`` adapts with the elastic-net mirror map (``alpha``, ``beta``, ``eps``,
     $\xi = 1$), ``"gd"`` with the Euclidean map; gains, sigma-modification and the
     normalisation constant are `OBSERVER_DEFAULTS` unless overridden (``rate`` picks the
@@ -403,6 +418,8 @@ def observer(system: Spacecraft | None = None, law: str = "md", **overrides):
         )
     if law not in LAWS:
         raise ValueError(f"unknown law {law!r}: expected one of {', '.join(LAWS)}.")
+    if features not in FEATURES:
+        raise ValueError(f"unknown features {features!r}: expected one of {', '.join(FEATURES)}.")
     rate = overrides.pop("rate", OBSERVER_RATE)
     unknown = set(overrides) - set(OBSERVER_DEFAULTS)
     if unknown:
@@ -417,11 +434,26 @@ def observer(system: Spacecraft | None = None, law: str = "md", **overrides):
             return None
         return ElasticNet(alpha=p["alpha"], beta=p["beta"], eps=p["eps"], xi=np.ones(n))
 
+    if features == "fixed":
+        phi_a, phi_s, wa0, ws0 = (
+            InputAndBias(system.n_inputs, input_scale=INPUT_SCALE),
+            Constant(),
+            None,
+            None,
+        )
+    else:
+        from ..learning import load_estimators
+
+        est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, system)
+        phi_a, phi_s = est_a.features, est_s.features
+        wa0, ws0 = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
     return AdaptiveObserver(
         gain=design.gain,
         metric=design.metric,
-        actuator_features=InputAndBias(system.n_inputs, input_scale=INPUT_SCALE),
-        sensor_features=Constant(),
+        actuator_features=phi_a,
+        sensor_features=phi_s,
+        wa0=wa0,
+        ws0=ws0,
         gamma_a=jnp.full(system.n_actuator_faults, p["gamma_a"]),
         gamma_s=jnp.full(system.n_sensor_faults, p["gamma_s"]),
         sigma_a=p["sigma_a"],
@@ -517,3 +549,68 @@ def nominal_samples(*, sample_step: float = 0.1, horizon: float = HORIZON, dt: f
         n_steps=n_steps,
         save_every=every,
     ).raise_if_diverged()
+
+
+def training_setup(quick: bool = False):
+    """``(DatasetSpec, TrainConfig)`` of the case study's fault estimators. The data: random
+    scenarios of `fault_distribution` over 60 s (30 s quick), noise 1e-4 on every output,
+    and network inputs perturbed by 2 mrad (mrad/s), the size of the observer's errors."""
+    from ..learning import DatasetSpec, TrainConfig
+
+    counts = dict(n_train=24, n_validation=8, n_test=8) if quick else {}
+    spec = DatasetSpec(
+        **counts,
+        horizon=30.0 if quick else HORIZON,
+        measurement_noise=(1e-4,),
+        state_perturbation=(2e-3,),
+        distribution=fault_distribution(),
+    )
+    config = TrainConfig(max_steps=400 if quick else 3000)
+    return spec, config
+
+
+def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=None) -> dict:
+    """Generate (or reuse) the data set in ``out/data.npz``, train both estimators, write
+    them to ``out`` with their metadata, and return that metadata. ``progress(stage, done,
+    total)`` reports data generation (``"data"``) and training (``"fa"``, ``"fs"``)."""
+    import dataclasses
+
+    from ..learning import load_or_generate, save_estimators, train_estimator
+
+    out = Path(out)
+    spec, config = training_setup(quick)
+    if mode is not None:
+        config = dataclasses.replace(config, mode=mode)
+    system = Spacecraft()
+    controller = AttitudePD(system)
+    report = None if progress is None else (lambda stage: lambda *a: progress(stage, *a))
+    data = load_or_generate(
+        out / "data.npz",
+        system,
+        controller,
+        initial_state(system),
+        spec,
+        progress=None if report is None else report("data"),
+    )
+    results = {
+        target: train_estimator(
+            data,
+            target,
+            config,
+            progress=None if report is None else (lambda s, n, v, t=target: progress(t, s, n, v)),
+        )
+        for target in ("fa", "fs")
+    }
+    info = {
+        "mode": config.mode,
+        "prior": config.mode == "regression",
+        "data_seed": spec.seed,
+        "dataset": spec.to_json(),
+        "training": dataclasses.asdict(config),
+        "quick": quick,
+        "validation_loss": {t: r.best_validation_loss for t, r in results.items()},
+        "best_step": {t: r.best_step for t, r in results.items()},
+        "training_wall_s": {t: r.wall_s for t, r in results.items()},
+    }
+    save_estimators(out, system, results["fa"].estimator, results["fs"].estimator, info)
+    return json.loads((out / "metadata.json").read_text())

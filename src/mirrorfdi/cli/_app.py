@@ -247,7 +247,63 @@ class Law(enum.StrEnum):
 
 
 class Features(enum.StrEnum):
+    learned = "learned"
     fixed = "fixed"
+
+
+class TrainingMode(enum.StrEnum):
+    basis = "basis"
+    regression = "regression"
+
+
+@app.command()
+def train(
+    system: SystemName = typer.Argument(..., help="Case study whose estimators to train."),
+    quick: bool = typer.Option(False, help="A small data set and few steps (under 2 minutes)."),
+    mode: TrainingMode | None = typer.Option(
+        None, help="Training mode (default: the case study's, per-segment basis)."
+    ),
+    out: Path = typer.Option(
+        ..., help="Output folder: data.npz, actuator/sensor.eqx, metadata.json."
+    ),
+) -> None:
+    """Train the neural fault estimators offline on simulated random fault scenarios."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .. import casestudies
+
+    study = casestudies.get(system.value)
+    start = time.perf_counter()
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("{task.fields[note]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        tasks = {}
+        labels = {
+            "data": "simulating scenarios",
+            "fa": "training actuator net",
+            "fs": "training sensor net",
+        }
+
+        def progress(stage, done, total, loss=None):
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(labels[stage], total=total, note="")
+            note = "" if loss is None else f"validation loss {loss:.4g}"
+            bar.update(tasks[stage], completed=done, note=note)
+
+        meta = study.train(
+            out, quick=quick, mode=None if mode is None else mode.value, progress=progress
+        )
+    wall = time.perf_counter() - start
+    losses = ", ".join(f"{k} {v:.4g}" for k, v in meta["validation_loss"].items())
+    console.print(
+        f"[green]wrote[/] {out}/actuator.eqx, sensor.eqx, metadata.json ({meta['mode']} mode; "
+        f"validation loss as a fraction of the target variance: {losses}; {wall:.0f} s)"
+    )
 
 
 def _load_telemetry(path: Path, system):
@@ -281,7 +337,10 @@ def observe(
     system: SystemName = typer.Argument(..., help="Case study to observe."),
     scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
     law: Law = typer.Option(Law.md, help="Adaptation: mirror descent (md) or gradient (gd)."),
-    features: Features = typer.Option(Features.fixed, help="Fault-estimator features."),
+    features: Features = typer.Option(Features.learned, help="Fault-estimator features."),
+    trained: Path | None = typer.Option(
+        None, help="Learned features: a folder written by `mirrorfdi train` (default: shipped)."
+    ),
     noise: float = typer.Option(
         0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
     ),
@@ -309,7 +368,7 @@ def observe(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with console.status("Designing the observer gain (contraction LMI)"):
-        observer = study.observer(model, law.value)
+        observer = study.observer(model, law.value, features.value, trained=trained)
         design = study.observer_design()
     truth, fault_masks, input_key = None, None, "u_cmd"
     if telemetry is None:

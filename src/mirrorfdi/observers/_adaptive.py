@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._core.errors import ShapeError
 from ..adaptation import AbstractMirrorMap, Euclidean, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
@@ -28,7 +29,8 @@ class AdaptiveObserver(AbstractObserver):
     r"""The observer with mirror-descent (or, with `Euclidean` maps, gradient) adaptation.
 
     ``gain`` L (n_states, n_outputs) and ``metric`` M (n_states, n_states) come from the
-    contraction design (or any stabilising choice); ``gamma_*`` are per-channel rates.
+    contraction design (or any stabilising choice); ``gamma_*`` are per-channel rates;
+    ``wa0``, ``ws0`` a trained prior for the last layers (zero when ``None``).
     ``substeps`` RK4 steps integrate each sample interval: the elastic-net law is stiff where
     a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
     $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
@@ -46,6 +48,8 @@ class AdaptiveObserver(AbstractObserver):
     sigma_s: Float[Array, ""]
     x_hat0: Float[Array, " n_states"]
     normalisation: Float[Array, ""] | None
+    wa0: Float[Array, "n_features_a n_actuator_faults"] | None
+    ws0: Float[Array, "n_features_s n_sensor_faults"] | None
     substeps: int = eqx.field(static=True)
 
     def __init__(
@@ -63,6 +67,8 @@ class AdaptiveObserver(AbstractObserver):
         sigma_a=0.0,
         sigma_s=0.0,
         normalisation=None,
+        wa0=None,
+        ws0=None,
         substeps: int = 1,
     ):
         self.gain = jnp.asarray(gain, dtype=float)
@@ -77,16 +83,23 @@ class AdaptiveObserver(AbstractObserver):
         self.sigma_s = jnp.asarray(sigma_s, dtype=float)
         self.x_hat0 = jnp.asarray(x_hat0, dtype=float)
         self.normalisation = None if normalisation is None else jnp.asarray(normalisation, float)
+        self.wa0 = None if wa0 is None else jnp.asarray(wa0, dtype=float)
+        self.ws0 = None if ws0 is None else jnp.asarray(ws0, dtype=float)
         if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
             raise ValueError(f"substeps must be a positive int, got {substeps!r}.")
         self.substeps = substeps
 
     def init(self, system, t0) -> ObserverState:
         del t0
+        wa_shape = (self.actuator_features.n_features, system.n_actuator_faults)
+        ws_shape = (self.sensor_features.n_features, system.n_sensor_faults)
+        for name, w, shape in (("wa0", self.wa0, wa_shape), ("ws0", self.ws0, ws_shape)):
+            if w is not None and w.shape != shape:
+                raise ShapeError(f"{name} must have shape {shape}, got {w.shape}.")
         return ObserverState(
             x_hat=self.x_hat0,
-            wa=jnp.zeros((self.actuator_features.n_features, system.n_actuator_faults)),
-            ws=jnp.zeros((self.sensor_features.n_features, system.n_sensor_faults)),
+            wa=jnp.zeros(wa_shape) if self.wa0 is None else self.wa0,
+            ws=jnp.zeros(ws_shape) if self.ws0 is None else self.ws0,
         )
 
     def estimates(self, system, state: ObserverState, u):

@@ -1,0 +1,184 @@
+r"""Training data for the fault estimators: batched closed-loop runs of random fault scenarios.
+
+Each run draws a scenario from a `ScenarioDistribution`, simulates the closed loop (with
+measurement noise) and records, every ``sample_every`` steps, the true state $x$, the
+command $u$ and the true faults $f_a$, $f_s$. The networks' inputs are the state *as an
+observer would estimate it*: $x$ plus Gaussian perturbations of ``state_perturbation`` std
+(so the networks see estimation errors), and $u$. Everything is drawn from ``seed``: the same
+spec regenerates the same arrays bit for bit, and `load_or_generate` reuses a file written
+for the same spec.
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._core.errors import ConfigurationError
+from ..simulation import AbstractController, Noise, simulate
+from ..systems import AbstractControlAffineSystem, ScenarioDistribution, sample_scenarios
+
+SPLITS = ("train", "validation", "test")
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetSpec:
+    """What to simulate. Counts are scenarios per split; times in seconds; noise std in the
+    outputs' units; ``state_perturbation`` one std per state (the states' units)."""
+
+    n_train: int = 192
+    n_validation: int = 32
+    n_test: int = 32
+    horizon: float = 60.0
+    dt: float = 1e-3
+    sample_every: int = 50
+    measurement_noise: tuple[float, ...] = ()
+    state_perturbation: tuple[float, ...] = ()
+    seed: int = 0
+    distribution: ScenarioDistribution = ScenarioDistribution()
+
+    def to_json(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["distribution"] = dataclasses.asdict(self.distribution)
+        return json.loads(json.dumps(out))
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """Arrays per split, each (n_scenarios, n_samples, width): ``x`` true state, ``x_in``
+    perturbed state (the network input), ``u`` command, ``fa``, ``fs`` true faults; ``t``
+    (n_samples,) the sample times."""
+
+    spec: DatasetSpec
+    t: np.ndarray
+    splits: dict[str, dict[str, np.ndarray]]
+
+    def save(self, path: Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f"{s}/{k}": v for s, d in self.splits.items() for k, v in d.items()}
+        with open(path, "wb") as f:
+            np.savez_compressed(f, t=self.t, **arrays)
+        path.with_suffix(".json").write_text(json.dumps(self.spec.to_json(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: Path, spec: DatasetSpec) -> "Dataset":
+        path = Path(path)
+        with np.load(path) as f:
+            t = np.asarray(f["t"])
+            splits = {s: {} for s in SPLITS}
+            for name in f.files:
+                if "/" in name:
+                    split, key = name.split("/", 1)
+                    splits[split][key] = np.asarray(f[name])
+        return cls(spec=spec, t=t, splits=splits)
+
+
+def _split_seeds(seed: int) -> dict[str, int]:
+    # one independent stream per split, so growing one split leaves the others unchanged
+    return {split: seed * 1000 + i for i, split in enumerate(SPLITS)}
+
+
+def generate_dataset(
+    system: AbstractControlAffineSystem,
+    controller: AbstractController,
+    x0,
+    spec: DatasetSpec,
+    *,
+    chunk: int = 32,
+    progress=None,
+) -> Dataset:
+    """Simulate the spec's scenarios in batches of ``chunk`` (``progress(done, total)`` is
+    called after each). Raises `ConfigurationError` for noise or perturbation sizes that do
+    not match the system, and `DivergenceError` if a run diverged."""
+    n, p = system.n_states, system.n_outputs
+    noise_std = np.broadcast_to(np.asarray(spec.measurement_noise or 0.0, float), (p,))
+    perturb = jnp.asarray(np.broadcast_to(np.asarray(spec.state_perturbation or 0.0, float), (n,)))
+    for name, value, size in (
+        ("measurement_noise", spec.measurement_noise, p),
+        ("state_perturbation", spec.state_perturbation, n),
+    ):
+        if len(value) not in (0, 1, size):
+            raise ConfigurationError(f"{name} needs 1 or {size} values, got {len(value)}.")
+    n_steps = round(spec.horizon / spec.dt)
+    if n_steps % spec.sample_every:
+        raise ConfigurationError(
+            f"sample_every {spec.sample_every} must divide the {n_steps} steps of the horizon."
+        )
+    noise = Noise(measurement_std=jnp.asarray(noise_std), process_std=jnp.zeros(n))
+    x0 = jnp.asarray(x0, dtype=float)
+
+    @jax.jit
+    def batch(scenarios, keys):
+        def one(scenario, key):
+            k_sim, k_perturb = jax.random.split(key)
+            traj = simulate(
+                system,
+                controller,
+                scenario,
+                x0,
+                dt=spec.dt,
+                n_steps=n_steps,
+                noise=noise,
+                key=k_sim,
+                save_every=spec.sample_every,
+            )
+            x_in = traj.x + perturb[None, :] * jax.random.normal(
+                k_perturb, traj.x.shape, traj.x.dtype
+            )
+            return traj, x_in
+
+        return jax.vmap(one)(scenarios, keys)
+
+    total = spec.n_train + spec.n_validation + spec.n_test
+    counts = dict(zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)))
+    splits, done, t = {}, 0, None
+    for split, seed in _split_seeds(spec.seed).items():
+        count = counts[split]
+        scenarios = sample_scenarios(
+            seed,
+            count,
+            system.n_actuator_faults,
+            system.n_sensor_faults,
+            spec.horizon,
+            spec.distribution,
+        )
+        keys = jax.random.split(jax.random.key(seed + 7), count)
+        parts = []
+        for start in range(0, count, chunk):
+            stop = min(start + chunk, count)
+            # pad the last chunk to the same size, so the batch compiles once
+            index = np.minimum(np.arange(start, start + chunk), count - 1)
+            chosen = jax.tree.map(lambda a, index=index: a[index], scenarios)
+            traj, x_in = batch(chosen, keys[index])
+            traj.raise_if_diverged()
+            keep = stop - start
+            parts.append(
+                {
+                    "x": np.asarray(traj.x[:keep]),
+                    "x_in": np.asarray(x_in[:keep]),
+                    "u": np.asarray(traj.u_cmd[:keep]),
+                    "fa": np.asarray(traj.fa[:keep]),
+                    "fs": np.asarray(traj.fs[:keep]),
+                }
+            )
+            t = np.asarray(traj.t[0])
+            done += keep
+            if progress is not None:
+                progress(done, total)
+        splits[split] = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    return Dataset(spec=spec, t=t, splits=splits)
+
+
+def load_or_generate(path: Path, system, controller, x0, spec: DatasetSpec, **kwargs) -> Dataset:
+    """The data set at ``path`` if it was written for ``spec``, else generate and write it."""
+    path = Path(path)
+    meta = path.with_suffix(".json")
+    if path.is_file() and meta.is_file() and json.loads(meta.read_text()) == spec.to_json():
+        return Dataset.load(path, spec)
+    data = generate_dataset(system, controller, x0, spec, **kwargs)
+    data.save(path)
+    return data

@@ -1,0 +1,113 @@
+"""Offline learning: data, training, artefacts."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from helpers import LinearSystem
+from mirrorfdi import ConfigurationError
+from mirrorfdi.casestudies import spacecraft as sc
+from mirrorfdi.learning import (
+    DatasetSpec,
+    TrainConfig,
+    generate_dataset,
+    load_estimators,
+    load_or_generate,
+    save_estimators,
+    train_estimator,
+)
+
+SYSTEM = sc.Spacecraft()
+TINY = DatasetSpec(
+    n_train=12,
+    n_validation=4,
+    n_test=4,
+    horizon=20.0,
+    sample_every=50,
+    measurement_noise=(1e-4,),
+    state_perturbation=(2e-3,),
+    seed=3,
+    distribution=sc.fault_distribution(),
+)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "tiny.npz"
+    return path, load_or_generate(
+        path, SYSTEM, sc.AttitudePD(SYSTEM), sc.initial_state(SYSTEM), TINY, chunk=8
+    )
+
+
+def test_dataset_is_seeded_and_reused(tiny):
+    path, data = tiny
+    shapes = {k: v.shape for k, v in data.splits["train"].items()}
+    assert shapes == {
+        "x": (12, 401, 6),
+        "x_in": (12, 401, 6),
+        "u": (12, 401, 4),
+        "fa": (12, 401, 4),
+        "fs": (12, 401, 3),
+    }
+    # the network input is the state plus the stated perturbation (2 mrad, mrad/s)
+    dx = data.splits["train"]["x_in"] - data.splits["train"]["x"]
+    assert 1.9e-3 < dx.std() < 2.1e-3
+    # faults occur, on several channels
+    assert (np.abs(data.splits["train"]["fa"]).max(axis=(1)) > 0).sum() >= 3
+    stamp = path.stat().st_mtime_ns
+    again = load_or_generate(path, SYSTEM, None, None, TINY)  # reused: nothing simulated
+    assert path.stat().st_mtime_ns == stamp
+    np.testing.assert_array_equal(again.splits["test"]["fs"], data.splits["test"]["fs"])
+    # regenerated from the seed: bit for bit
+    fresh = generate_dataset(SYSTEM, sc.AttitudePD(SYSTEM), sc.initial_state(SYSTEM), TINY, chunk=8)
+    for split in ("train", "validation", "test"):
+        for k, v in data.splits[split].items():
+            np.testing.assert_array_equal(fresh.splits[split][k], v)
+
+
+@pytest.fixture(scope="module")
+def trained(tiny):
+    _, data = tiny
+    config = TrainConfig(max_steps=300, eval_every=50, patience=100)
+    return data, {t: train_estimator(data, t, config) for t in ("fa", "fs")}
+
+
+def test_quick_training_lowers_the_validation_loss(trained):
+    _, results = trained
+    for target, r in results.items():
+        first = r.history[0][1]
+        # a fraction of the targets' variance: the per-segment fit explains all but a few %
+        assert r.best_validation_loss < 0.1, (target, r.history)
+        assert r.best_validation_loss < 0.8 * first, (target, r.history)
+
+
+def test_save_and_load_round_trip(trained, tmp_path):
+    data, results = trained
+    a, s = results["fa"].estimator, results["fs"].estimator
+    save_estimators(tmp_path, SYSTEM, a, s, {"mode": "basis", "prior": False})
+    a2, s2, meta = load_estimators(tmp_path, SYSTEM)
+    x, u = data.splits["test"]["x_in"][0], data.splits["test"]["u"][0]
+    for before, after in ((a, a2), (s, s2)):
+        np.testing.assert_array_equal(jax.vmap(before)(x, u), jax.vmap(after)(x, u))
+        np.testing.assert_array_equal(
+            jax.vmap(before.features)(x, u), jax.vmap(after.features)(x, u)
+        )
+    assert meta["system"]["name"] == "Spacecraft" and meta["mode"] == "basis"
+    assert meta["networks"]["actuator"]["n_features"] == a.features.n_features
+    assert set(meta["versions"]) >= {"jax", "equinox", "optax", "mirrorfdi"}
+    # mismatched systems are refused before anything is read
+    with pytest.raises(ConfigurationError, match="n_states: trained 6, this system 10"):
+        load_estimators(tmp_path, sc.Spacecraft(wheel_momentum=True))
+    other = LinearSystem(np.eye(6), np.zeros((6, 4)), np.eye(6), np.zeros((6, 3)))
+    with pytest.raises(ConfigurationError, match="name: trained 'Spacecraft'"):
+        load_estimators(tmp_path, other)
+    with pytest.raises(ConfigurationError, match="no trained estimators"):
+        load_estimators(tmp_path / "nowhere", SYSTEM)
+    meta_path = tmp_path / "metadata.json"
+    bad = json.loads(meta_path.read_text())
+    bad["networks"]["sensor"]["n_outputs"] = 2
+    meta_path.write_text(json.dumps(bad))
+    with pytest.raises(ConfigurationError, match="sensor network"):
+        load_estimators(tmp_path, SYSTEM)
