@@ -200,7 +200,16 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
     off = tmp_path / "off"
     result = runner.invoke(
         app,
-        ["observe", "spacecraft", "--telemetry", str(sim / "trajectory.npz"), "--out", str(off)],
+        [
+            "observe",
+            "spacecraft",
+            "--features",
+            "fixed",
+            "--telemetry",
+            str(sim / "trajectory.npz"),
+            "--out",
+            str(off),
+        ],
     )
     assert result.exit_code == 0, result.output
     with np.load(off / "estimates.npz") as f:

@@ -111,3 +111,27 @@ def test_save_and_load_round_trip(trained, tmp_path):
     meta_path.write_text(json.dumps(bad))
     with pytest.raises(ConfigurationError, match="sensor network"):
         load_estimators(tmp_path, SYSTEM)
+
+
+def test_whitening_keeps_the_span_and_makes_the_gram_the_identity():
+    from mirrorfdi.learning import LearnedFeatures
+
+    key = jax.random.key(1)
+    features = LearnedFeatures(
+        10, 16, 6, input_mean=np.zeros(10), input_std=np.ones(10), key=key, passthrough=(7, 8)
+    )
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(500, 6)), rng.normal(size=(500, 4))
+    phi = jax.vmap(features)(x, u)
+    white = features.whitened(phi)
+    phi_w = np.asarray(jax.vmap(white)(x, u))
+    body = phi_w[:, :-1]
+    # centred, identity covariance (to rounding, relative to the unit scale)
+    np.testing.assert_allclose(body.mean(0), 0, atol=1e-10)
+    np.testing.assert_allclose(np.cov(body, rowvar=False), np.eye(body.shape[1]), atol=1e-6)
+    # the same span: any target's least-squares fit is unchanged
+    target = rng.normal(size=(500, 3))
+    fit = phi @ np.linalg.lstsq(phi, target, rcond=None)[0]
+    fit_w = phi_w @ np.linalg.lstsq(phi_w, target, rcond=None)[0]
+    np.testing.assert_allclose(fit_w, fit, atol=1e-9)
+    assert white.n_features == features.n_features == 2 + 6 + 1

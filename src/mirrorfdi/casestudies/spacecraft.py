@@ -551,6 +551,20 @@ def nominal_samples(*, sample_step: float = 0.1, horizon: float = HORIZON, dt: f
     ).raise_if_diverged()
 
 
+def random_reference_run(key):
+    """A run's controller and initial state for training data: the case-study reference with
+    phases uniform in [0, 2 pi) and amplitudes scaled by U[0.5, 1.5] per axis, started on it
+    (so the attitude is no clock of the scenario's time)."""
+    k_a, k_p = jax.random.split(key)
+    reference = SinusoidalReference(
+        amplitude=jnp.asarray(REFERENCE_AMPLITUDE)
+        * jax.random.uniform(k_a, (3,), minval=0.5, maxval=1.5),
+        phase=jax.random.uniform(k_p, (3,), maxval=2 * math.pi),
+    )
+    system = Spacecraft()
+    return AttitudePD(system, reference=reference), reference.state(0.0)
+
+
 def training_setup(quick: bool = False):
     """``(DatasetSpec, TrainConfig)`` of the case study's fault estimators. The data: random
     scenarios of `fault_distribution` over 60 s (30 s quick), noise 1e-4 on every output,
@@ -590,6 +604,7 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
         controller,
         initial_state(system),
         spec,
+        setup=random_reference_run,
         progress=None if report is None else report("data"),
     )
     results = {

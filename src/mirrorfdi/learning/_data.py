@@ -56,13 +56,14 @@ class Dataset:
     t: np.ndarray
     splits: dict[str, dict[str, np.ndarray]]
 
-    def save(self, path: Path) -> None:
+    def save(self, path: Path, extra: dict | None = None) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {f"{s}/{k}": v for s, d in self.splits.items() for k, v in d.items()}
         with open(path, "wb") as f:
             np.savez_compressed(f, t=self.t, **arrays)
-        path.with_suffix(".json").write_text(json.dumps(self.spec.to_json(), indent=2) + "\n")
+        meta = {**self.spec.to_json(), **(extra or {})}
+        path.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
 
     @classmethod
     def load(cls, path: Path, spec: DatasetSpec) -> "Dataset":
@@ -88,11 +89,14 @@ def generate_dataset(
     x0,
     spec: DatasetSpec,
     *,
+    setup=None,
     chunk: int = 32,
     progress=None,
 ) -> Dataset:
     """Simulate the spec's scenarios in batches of ``chunk`` (``progress(done, total)`` is
-    called after each). Raises `ConfigurationError` for noise or perturbation sizes that do
+    called after each). ``setup(key) -> (controller, x0)``, if given, draws each run's own
+    controller (e.g. its reference) and initial state, so that the state is not a clock of
+    the scenario's time. Raises `ConfigurationError` for noise or perturbation sizes that do
     not match the system, and `DivergenceError` if a run diverged."""
     n, p = system.n_states, system.n_outputs
     noise_std = np.broadcast_to(np.asarray(spec.measurement_noise or 0.0, float), (p,))
@@ -109,17 +113,18 @@ def generate_dataset(
             f"sample_every {spec.sample_every} must divide the {n_steps} steps of the horizon."
         )
     noise = Noise(measurement_std=jnp.asarray(noise_std), process_std=jnp.zeros(n))
-    x0 = jnp.asarray(x0, dtype=float)
+    x0 = None if x0 is None else jnp.asarray(x0, dtype=float)
 
     @jax.jit
     def batch(scenarios, keys):
         def one(scenario, key):
-            k_sim, k_perturb = jax.random.split(key)
+            k_sim, k_perturb, k_setup = jax.random.split(key, 3)
+            run_controller, run_x0 = (controller, x0) if setup is None else setup(k_setup)
             traj = simulate(
                 system,
-                controller,
+                run_controller,
                 scenario,
-                x0,
+                run_x0,
                 dt=spec.dt,
                 n_steps=n_steps,
                 noise=noise,
@@ -174,11 +179,15 @@ def generate_dataset(
 
 
 def load_or_generate(path: Path, system, controller, x0, spec: DatasetSpec, **kwargs) -> Dataset:
-    """The data set at ``path`` if it was written for ``spec``, else generate and write it."""
+    """The data set at ``path`` if it was written for ``spec`` (and the same ``setup``
+    function, by name), else generate and write it."""
     path = Path(path)
     meta = path.with_suffix(".json")
-    if path.is_file() and meta.is_file() and json.loads(meta.read_text()) == spec.to_json():
-        return Dataset.load(path, spec)
+    setup = kwargs.get("setup")
+    extra = {"setup": None if setup is None else f"{setup.__module__}.{setup.__qualname__}"}
+    if path.is_file() and meta.is_file():
+        if json.loads(meta.read_text()) == {**spec.to_json(), **extra}:
+            return Dataset.load(path, spec)
     data = generate_dataset(system, controller, x0, spec, **kwargs)
-    data.save(path)
+    data.save(path, extra)
     return data

@@ -68,8 +68,9 @@ class LearnedFeatures(AbstractFeatures):
         and mirror-descent adaptation converge fastest on."""
         body = samples[:, :-1]
         mean = body.mean(0)
-        cov = jnp.cov(body, rowvar=False) + 1e-9 * jnp.eye(body.shape[1])
-        vals, vecs = jnp.linalg.eigh(cov)
+        vals, vecs = jnp.linalg.eigh(jnp.cov(body, rowvar=False))
+        # a feature that is (nearly) a combination of others is kept, not blown up
+        vals = jnp.maximum(vals, 1e-12 * vals.max())
         transform = (vecs / jnp.sqrt(vals)[None, :]).T
         # compose with the current map: body = T (raw - m) -> T' (T (raw - m) - mean')
         new_t = transform @ self.output_transform
