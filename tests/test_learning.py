@@ -135,3 +135,18 @@ def test_whitening_keeps_the_span_and_makes_the_gram_the_identity():
     fit_w = phi_w @ np.linalg.lstsq(phi_w, target, rcond=None)[0]
     np.testing.assert_allclose(fit_w, fit, atol=1e-9)
     assert white.n_features == features.n_features == 2 + 6 + 1
+
+
+def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios():
+    # 8 random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, each
+    # feature map at its best gamma_a of {10, 30}. Measured: sensor-fault RMSE 1.59 mrad
+    # learned vs 1.91 fixed; actuator-fault RMSE 1.28e-3 vs 1.22e-3 N m (learned 5 % worse).
+    import learned_vs_fixed
+
+    from mirrorfdi.systems import sample_scenarios
+
+    scenarios = sample_scenarios(99, 8, 4, 3, sc.HORIZON, sc.fault_distribution())
+    fixed = learned_vs_fixed.evaluate(sc.observer(SYSTEM, "md", "fixed"), scenarios, 8)
+    learned = learned_vs_fixed.evaluate(sc.observer(SYSTEM, "md", "learned"), scenarios, 8)
+    assert learned["fs_rmse_rad"] < 0.9 * fixed["fs_rmse_rad"]
+    assert learned["fa_rmse_N_m"] < 1.1 * fixed["fa_rmse_N_m"]

@@ -68,6 +68,9 @@ OBSERVER_DEFAULTS = {
     "eps": 1e-8,
     "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
 }
+#: With the learned features the adaptation rate is tuned separately (docs/learning.md):
+#: best of gamma_a in {10, 30} on held-out scenarios, as 10 was for the fixed features.
+LEARNED_OVERRIDES = {"gamma_a": 30.0}
 LAWS = ("md", "gd")
 FEATURES = ("learned", "fixed")
 #: The trained estimators shipped with the package (`mirrorfdi train spacecraft` rewrites them).
@@ -426,7 +429,7 @@ def observer(
         raise TypeError(
             f"unknown observer settings {sorted(unknown)}: expected {sorted(OBSERVER_DEFAULTS)}."
         )
-    p = {**OBSERVER_DEFAULTS, **overrides}
+    p = {**OBSERVER_DEFAULTS, **(LEARNED_OVERRIDES if features == "learned" else {}), **overrides}
     design = observer_design(rate)
 
     def mirror_map(n):

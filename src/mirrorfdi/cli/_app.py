@@ -429,7 +429,9 @@ def observe(
         "eta_window_s": window,
         "observer": {
             **study.OBSERVER_DEFAULTS,
-            "input_scale": study.INPUT_SCALE,
+            **(study.LEARNED_OVERRIDES if features is Features.learned else {}),
+            "input_scale": study.INPUT_SCALE if features is Features.fixed else None,
+            "trained": None if features is Features.fixed else str(trained or study.TRAINED_DIR),
             "contraction_rate_per_s": design.rate,
             "achieved_rate_per_s": design.achieved_rate,
         },

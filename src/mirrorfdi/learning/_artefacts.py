@@ -51,6 +51,7 @@ def save_estimators(
             "n_in": first.in_features,
             "hidden": first.out_features,
             "n_learned": last.out_features,
+            "passthrough": list(est.features.passthrough),
             "n_features": est.features.n_features,
             "n_outputs": int(est.w.shape[1]),
             "input_mean": [float(v) for v in est.features.input_mean],
@@ -91,6 +92,7 @@ def load_estimators(directory: Path, system) -> tuple[FaultEstimator, FaultEstim
                 input_mean=jnp.zeros(net["n_in"]),
                 input_std=jnp.ones(net["n_in"]),
                 key=jax.random.key(0),
+                passthrough=tuple(net.get("passthrough", ())),
             ),
             w=jnp.zeros((net["n_features"], net["n_outputs"])),
         )
