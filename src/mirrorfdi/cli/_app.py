@@ -400,7 +400,7 @@ def observe(
     estimates = run.arrays()
     eta_hat = effectiveness(estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window)
     np.savez_compressed(out / "estimates.npz", **estimates, eta_hat=eta_hat)
-    label = f"{system.value}, {law.value} law, " + (
+    label = f"{system.value}, {law.value} law, {features.value} features, " + (
         f"scenario {scenario.value}" if telemetry is None else f"telemetry {telemetry.name}"
     )
     with console.status("Drawing estimates.png"):
