@@ -329,6 +329,12 @@ def _load_telemetry(path: Path, system):
     truth = None
     if {"x", "eta", "fa", "fs"} <= keys:
         truth = {k: arrays[k] for k in ("x", "eta", "fa", "fs")}
+        bad = [k for k, v in truth.items() if v.shape[:1] != arrays["t"].shape]
+        if bad:
+            raise ValueError(
+                f"telemetry {path}: the truth arrays {bad} do not have one row per sample of t "
+                f"({arrays['t'].shape[0]})."
+            )
     return arrays["t"], arrays["y"], arrays[key], key, truth
 
 
@@ -443,8 +449,6 @@ def observe(
         "lyapunov": None,
     }
     if truth is not None:
-        if truth["x"].shape[0] != estimates["t"].size:
-            raise ValueError("the telemetry's truth arrays do not match its samples.")
         summary["metrics"] = estimation_metrics(
             estimates["t"],
             fa=truth["fa"],
