@@ -65,6 +65,9 @@ def test_dataset_is_seeded_and_reused(tiny):
     for split in ("train", "validation", "test"):
         for k, v in data.splits[split].items():
             np.testing.assert_array_equal(fresh.splits[split][k], v)
+    # a spec that does not fit the system is refused before anything is simulated
+    with pytest.raises(ConfigurationError, match="measurement_noise needs 1 or 6 values, got 2"):
+        generate_dataset(SYSTEM, None, None, DatasetSpec(measurement_noise=(1.0, 2.0)))
 
 
 @pytest.fixture(scope="module")

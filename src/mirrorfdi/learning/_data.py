@@ -99,14 +99,14 @@ def generate_dataset(
     the scenario's time. Raises `ConfigurationError` for noise or perturbation sizes that do
     not match the system, and `DivergenceError` if a run diverged."""
     n, p = system.n_states, system.n_outputs
-    noise_std = np.broadcast_to(np.asarray(spec.measurement_noise or 0.0, float), (p,))
-    perturb = jnp.asarray(np.broadcast_to(np.asarray(spec.state_perturbation or 0.0, float), (n,)))
     for name, value, size in (
         ("measurement_noise", spec.measurement_noise, p),
         ("state_perturbation", spec.state_perturbation, n),
     ):
         if len(value) not in (0, 1, size):
             raise ConfigurationError(f"{name} needs 1 or {size} values, got {len(value)}.")
+    noise_std = np.broadcast_to(np.asarray(spec.measurement_noise or 0.0, float), (p,))
+    perturb = jnp.asarray(np.broadcast_to(np.asarray(spec.state_perturbation or 0.0, float), (n,)))
     n_steps = round(spec.horizon / spec.dt)
     if n_steps % spec.sample_every:
         raise ConfigurationError(
