@@ -8,6 +8,10 @@ from ._contraction import design_observer_gain as design_observer_gain
 from ._features import AbstractFeatures as AbstractFeatures
 from ._features import Constant as Constant
 from ._features import InputAndBias as InputAndBias
+from ._kalman import AugmentedEKF as AugmentedEKF
+from ._kalman import AugmentedUKF as AugmentedUKF
+from ._kalman import KalmanState as KalmanState
+from ._kalman import sigma_points as sigma_points
 from ._lyapunov import LyapunovMonitor as LyapunovMonitor
 from ._lyapunov import fit_envelope as fit_envelope
 from ._lyapunov import lyapunov_monitor as lyapunov_monitor

@@ -1,0 +1,99 @@
+"""Augmented-state EKF and UKF: on a linear model both are the linear Kalman filter, and the
+unscented transform is exact through a linear map."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from helpers import LinearSystem, OutputFeedback
+from mirrorfdi.observers import AugmentedEKF, AugmentedUKF, sigma_points
+from mirrorfdi.simulation import Noise, simulate
+from mirrorfdi.systems import FaultScenario, step
+
+A = np.array([[0.0, 1.0], [-2.0, -0.5]])
+B = np.array([[0.0], [1.0]])
+C = np.eye(2)
+E = np.array([[1.0], [0.0]])
+DT = 0.01
+
+
+def _kalman_reference(y, u, x0, p0, q, r):
+    """The textbook linear KF on z = (x, fs), written out: the RK4 step of the linear plant
+    with u held is x+ = Phi x + Gamma u (Taylor polynomial of degree 4), fs a random walk."""
+    ha = DT * A
+    eye = np.eye(2)
+    phi = eye + ha + ha @ ha / 2 + ha @ ha @ ha / 6 + ha @ ha @ ha @ ha / 24
+    gamma = DT * (eye + ha / 2 + ha @ ha / 6 + ha @ ha @ ha / 24) @ B
+    f = np.block([[phi, np.zeros((2, 1))], [np.zeros((1, 2)), np.eye(1)]])
+    g = np.vstack([gamma, np.zeros((1, 1))])
+    h = np.hstack([C, E])
+    z, p = np.concatenate([x0, [0.0]]), np.diag(p0)
+    means, covs = [], []
+    for yk, uk in zip(y, u):
+        means.append(z.copy())
+        covs.append(p.copy())
+        s = h @ p @ h.T + np.diag(r)
+        k = p @ h.T @ np.linalg.inv(s)
+        z = z + k @ (yk - h @ z)
+        p = (np.eye(3) - k @ h) @ p
+        z = f @ z + g @ uk
+        p = f @ p @ f.T + np.diag(q) * DT
+    return np.array(means), np.array(covs)
+
+
+@pytest.mark.parametrize("filt", [AugmentedEKF, AugmentedUKF])
+def test_filters_are_the_kalman_filter_on_a_linear_model(filt):
+    # no actuator-fault channel, so the augmented model (x, fs) is linear
+    system = LinearSystem(A, B, C, E, actuator_fault_inputs=())
+    scenario = FaultScenario.build(0, 1, sensor={0: step(0.3, 1.0)})
+    r = np.array([1e-4, 4e-4])
+    noise = Noise(measurement_std=jnp.sqrt(r), process_std=jnp.zeros(2))
+    x0, p0, q = np.array([0.5, 0.0]), np.array([0.1, 0.1, 1.0]), np.array([1e-4, 1e-4, 1e-2])
+    observer = filt(x_hat0=np.zeros(2), P0=p0, q=q, R=r)
+    traj = simulate(
+        system,
+        OutputFeedback(np.array([[1.0, 0.5]])),
+        scenario,
+        x0,
+        dt=DT,
+        n_steps=500,
+        noise=noise,
+        key=jax.random.key(0),
+        observer=observer,
+    )
+    means, covs = _kalman_reference(
+        np.asarray(traj.y), np.asarray(traj.u_cmd), np.zeros(2), p0, q, r
+    )
+    # same algebra in another order (Joseph form, Cholesky solves): rounding only
+    np.testing.assert_allclose(np.asarray(traj.observer.z), means, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(traj.observer.P), covs, rtol=0, atol=1e-12)
+    # and it estimates the sensor bias: within 3 posterior std at the end
+    fs_hat, var = means[-1, 2], covs[-1, 2, 2]
+    assert abs(fs_hat - 0.3) < 3 * np.sqrt(var) + 1e-3
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), alpha=st.sampled_from([0.3, 1.0]), n=st.integers(1, 6))
+def test_unscented_transform_is_exact_through_a_linear_map(seed, alpha, n):
+    rng = np.random.default_rng(seed)
+    mean = rng.normal(size=n)
+    root = rng.normal(size=(n, n))
+    cov = root @ root.T + 0.1 * np.eye(n)
+    a, b = rng.normal(size=(3, n)), rng.normal(size=3)
+    points, wm, wc = sigma_points(jnp.asarray(mean), jnp.asarray(cov), alpha=alpha)
+    assert points.shape == (2 * n + 1, n)
+    np.testing.assert_allclose(float(wm.sum()), 1.0, atol=1e-12)
+    # the points themselves carry the mean and covariance
+    np.testing.assert_allclose(wm @ points, mean, atol=1e-10)
+    d = np.asarray(points) - mean
+    np.testing.assert_allclose((np.asarray(wc)[:, None] * d).T @ d, cov, rtol=1e-9, atol=1e-10)
+    mapped = np.asarray(points) @ a.T + b
+    m = np.asarray(wm) @ mapped
+    np.testing.assert_allclose(m, a @ mean + b, rtol=1e-9, atol=1e-10)
+    dm = mapped - m
+    np.testing.assert_allclose(
+        (np.asarray(wc)[:, None] * dm).T @ dm, a @ cov @ a.T, rtol=1e-9, atol=1e-10
+    )
