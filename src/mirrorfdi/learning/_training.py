@@ -1,7 +1,8 @@
 r"""Training the fault estimators (optax, mini-batches, early stopping on validation).
 
 Targets are scaled per channel by their training std $s_k$, so losses are fractions of the
-targets' variance. Two modes:
+targets' variance (predicting zero scores about 1, more if the targets' mean is not zero).
+Two modes:
 
 - ``"regression"``: one last layer $W$ for all data, $\min \sum \|W^T\phi(z) - f\|^2$;
 - ``"basis"``: every segment (``segment`` seconds of one run) fits its own last layer by
