@@ -27,18 +27,7 @@ constants precomputed once.
 import math
 
 import numpy as np
-from numpy_spacecraft import (
-    ALLOCATION,
-    AXES,
-    INERTIA_INV,
-    KD,
-    KP,
-    U_MAX,
-    eta,
-    reference,
-    rhs,
-    sensor_fault,
-)
+from numpy_spacecraft import AXES, INERTIA_INV, reference, rhs, rk4_step, sample
 
 N_STATES, N_OUTPUTS, N_INPUTS, N_SENSOR = 6, 6, 4, 3
 PER_TORQUE = INERTIA_INV @ AXES  # body angular acceleration per unit wheel torque (3 x 4)
@@ -207,19 +196,10 @@ def simulate(observer, horizon: float = 60.0, dt: float = 1e-3, *, t0: float = 0
     obs = np.empty((n + 1, observer.size))
     for k in range(n + 1):
         t = t0 + k * dt
-        y = x.copy()
-        y[:3] += sensor_fault(t)
-        ref, dref = reference(t)
-        tau = KP * (ref - y[:3]) + KD * (dref - y[3:6])
-        u = np.clip(ALLOCATION @ tau, -U_MAX, U_MAX)
-        torque = AXES @ (eta(t) * u)
+        y, u, torque = sample(t, x)
         ts[k], xs[k], us[k], obs[k] = t, x, u, xo
         if k == n:
             break  # the last sample is recorded, its step discarded
-        k1 = rhs(x, torque)
-        k2 = rhs(x + 0.5 * dt * k1, torque)
-        k3 = rhs(x + 0.5 * dt * k2, torque)
-        k4 = rhs(x + dt * k3, torque)
-        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(x, torque, dt)
         xo = observer.step(xo, y, u, dt)
     return ts, xs, us, obs

@@ -76,6 +76,26 @@ def rhs(x, torque_body):
     return np.concatenate([x[3:6], ddtheta])
 
 
+def sample(t: float, x: np.ndarray):
+    """At sample time t: the measurement y (sensor faults on attitude), the PD command u and
+    the body torque the wheels deliver (effectiveness applied)."""
+    y = x.copy()
+    y[:3] += sensor_fault(t)
+    ref, dref = reference(t)
+    tau = KP * (ref - y[:3]) + KD * (dref - y[3:6])
+    u = np.clip(ALLOCATION @ tau, -U_MAX, U_MAX)
+    return y, u, AXES @ (eta(t) * u)
+
+
+def rk4_step(x: np.ndarray, torque: np.ndarray, dt: float) -> np.ndarray:
+    """One RK4 step of the plant with the torque held."""
+    k1 = rhs(x, torque)
+    k2 = rhs(x + 0.5 * dt * k1, torque)
+    k3 = rhs(x + 0.5 * dt * k2, torque)
+    k4 = rhs(x + dt * k3, torque)
+    return x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def simulate(horizon: float = 60.0, dt: float = 1e-3):
     """Scenario B from the reference state; returns (t, x, u_cmd) at every sample."""
     n = round(horizon / dt)
@@ -86,16 +106,7 @@ def simulate(horizon: float = 60.0, dt: float = 1e-3):
     us = np.empty((n + 1, 4))
     for k in range(n + 1):
         t = k * dt
-        y = x.copy()
-        y[:3] += sensor_fault(t)
-        ref, dref = reference(t)
-        tau = KP * (ref - y[:3]) + KD * (dref - y[3:6])
-        u = np.clip(ALLOCATION @ tau, -U_MAX, U_MAX)
-        torque = AXES @ (eta(t) * u)
+        _, u, torque = sample(t, x)
         ts[k], xs[k], us[k] = t, x, u
-        k1 = rhs(x, torque)
-        k2 = rhs(x + 0.5 * dt * k1, torque)
-        k3 = rhs(x + 0.5 * dt * k2, torque)
-        k4 = rhs(x + dt * k3, torque)
-        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(x, torque, dt)
     return ts, xs, us
