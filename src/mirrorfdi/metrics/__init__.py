@@ -1,3 +1,8 @@
-"""Metrics of fault and state estimates against the truth of a simulated run."""
+"""Metrics of fault and state estimates and of alarms against the truth of a simulated run,
+and Markdown tables of them."""
 
+from ._detection import detection_metrics as detection_metrics
+from ._detection import fault_windows as fault_windows
 from ._estimation import estimation_metrics as estimation_metrics
+from ._tables import fmt as fmt
+from ._tables import markdown_table as markdown_table
