@@ -27,11 +27,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._core.errors import ConfigurationError
-from .._core.numerics import matmul, matvec
-from .._core.types import Input, Output, Scalar, ScalarLike, State
-from ..simulation import AbstractController, Noise
-from ..systems import (
+from ..._core.errors import ConfigurationError
+from ..._core.numerics import matmul, matvec
+from ..._core.types import Input, Output, Scalar, ScalarLike, State
+from ...simulation import AbstractController, Noise
+from ...systems import (
     AbstractControlAffineSystem,
     FaultScenario,
     ScenarioDistribution,
@@ -74,7 +74,7 @@ LEARNED_OVERRIDES = {"gamma_a": 30.0}
 LAWS = ("md", "gd")
 FEATURES = ("learned", "fixed")
 #: The trained estimators shipped with the package (`mirrorfdi train spacecraft` rewrites them).
-TRAINED_DIR = Path(__file__).resolve().parent / "trained" / "spacecraft"
+TRAINED_DIR = Path(__file__).resolve().parent / "trained"
 
 
 def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
@@ -383,7 +383,7 @@ def observer_initial_state(
 def observer_design(rate: float = OBSERVER_RATE):
     """The contraction design (constant M, L) of the observer at ``rate`` (1/s), imposed every
     2 s along the nominal closed loop (solved once per rate and kept)."""
-    from ..observers import design_observer_gain
+    from ...observers import design_observer_gain
 
     samples = nominal_samples(sample_step=2.0)
     return design_observer_gain(Spacecraft(), samples.x, samples.u_cmd, rate=rate)
@@ -410,8 +410,8 @@ def observer(
     """
     import numpy as np
 
-    from ..adaptation import ElasticNet
-    from ..observers import AdaptiveObserver, Constant, InputAndBias
+    from ...adaptation import ElasticNet
+    from ...observers import AdaptiveObserver, Constant, InputAndBias
 
     system = Spacecraft() if system is None else system
     if system.wheel_momentum or system.n_outputs != 6:
@@ -445,7 +445,7 @@ def observer(
             None,
         )
     else:
-        from ..learning import load_estimators
+        from ...learning import load_estimators
 
         est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, system)
         phi_a, phi_s = est_a.features, est_s.features
@@ -496,8 +496,8 @@ def run_scenario(
     ``seed``; ``observer`` (e.g. `observer`) is co-simulated on the same samples. Returns a
     `CaseStudyRun`; raises `DivergenceError` if the run diverged.
     """
-    from ..simulation import simulate
-    from . import CaseStudyRun
+    from ...simulation import simulate
+    from .. import CaseStudyRun
 
     n_steps = round(horizon / dt)
     if n_steps < 1 or abs(n_steps * dt - horizon) > 1e-9 * max(1.0, horizon):
@@ -532,7 +532,7 @@ def run_scenario(
 def nominal_samples(*, sample_step: float = 0.1, horizon: float = HORIZON, dt: float = DT):
     """The fault-free closed loop sampled every ``sample_step`` s: the operating points of
     the isolability analysis (simulated at ``dt``, recorded every ``sample_step``)."""
-    from ..simulation import simulate
+    from ...simulation import simulate
 
     every = round(sample_step / dt)
     n_steps = round(horizon / dt)
@@ -572,7 +572,7 @@ def training_setup(quick: bool = False):
     """``(DatasetSpec, TrainConfig)`` of the case study's fault estimators. The data: random
     scenarios of `fault_distribution` over 60 s (30 s quick), noise 1e-4 on every output,
     and network inputs perturbed by 2 mrad (mrad/s), the size of the observer's errors."""
-    from ..learning import DatasetSpec, TrainConfig
+    from ...learning import DatasetSpec, TrainConfig
 
     counts = dict(n_train=24, n_validation=8, n_test=8) if quick else {}
     spec = DatasetSpec(
@@ -592,7 +592,7 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
     total)`` reports data generation (``"data"``) and training (``"fa"``, ``"fs"``)."""
     import dataclasses
 
-    from ..learning import load_or_generate, save_estimators, train_estimator
+    from ...learning import load_or_generate, save_estimators, train_estimator
 
     out = Path(out)
     spec, config = training_setup(quick)
