@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-DEMO_OUT ?= out/demo
+DEMO_OUT ?= docs/demo
 
 .PHONY: venv demo test bench clean
 
@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: venv
-	$(BIN)/mirrorfdi simulate spacecraft --scenario B --out $(DEMO_OUT)
+	$(BIN)/mirrorfdi reproduce --out $(DEMO_OUT)
 
 test: venv
 	$(BIN)/python -m pytest

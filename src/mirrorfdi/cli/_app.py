@@ -491,6 +491,51 @@ def observe(
             )
 
 
+@app.command()
+def reproduce(
+    out: Path = typer.Option(..., help="Output folder: report.md, metrics.json, figures, runs/."),
+    methods: str = typer.Option(
+        "md,gd,ekf,ukf", help="Comma-separated methods among md, gd, ekf, ukf (md and gd needed)."
+    ),
+    seeds: int = typer.Option(3, help="Noise seeds per scenario, and fault-free calibration runs."),
+    horizon: float = typer.Option(60.0, help="Simulated time per run (s)."),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+) -> None:
+    """Reproduce the spacecraft case study: scenarios A and B, every method, with and without
+    noise; calibrated decisions, metrics, the paper's claims checked, report.md."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..casestudies import spacecraft
+
+    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} runs"),
+        TextColumn("{task.fields[note]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task("reproducing", total=None, note="")
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, total=total, note=label)
+
+        metrics = spacecraft.reproduce(
+            out, methods=chosen, seeds=seeds, horizon=horizon, trained=trained, progress=progress
+        )
+    met = sum(r["clean_met"] for r in metrics["targets"])
+    holds = sum(c["holds"] for c in metrics["claims"])
+    console.print(
+        f"[green]wrote[/] {out}/report.md, metrics.json, {len(metrics['figures'])} figures and "
+        f"{len(metrics['runs'])} runs in {out}/runs ({metrics['wall_s']:.0f} s); targets met "
+        f"without noise: {met}/{len(metrics['targets'])}; claims holding: "
+        f"{holds}/{len(metrics['claims'])}"
+    )
+
+
 def run() -> None:
     """Run the app; report the library's own errors as one clear line, exit status 1."""
     try:

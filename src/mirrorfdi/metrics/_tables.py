@@ -17,9 +17,13 @@ def fmt(value, digits: int = 3) -> str:
 
 
 def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:
-    """A GitHub-flavoured Markdown table; cells through `fmt`."""
+    """A GitHub-flavoured Markdown table; cells through `fmt`, with ``|`` escaped."""
     if any(len(r) != len(header) for r in rows):
         raise ValueError(f"every row needs {len(header)} cells.")
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    lines += ["| " + " | ".join(fmt(c, digits) for c in r) + " |" for r in rows]
+
+    def cell(c):
+        return fmt(c, digits).replace("|", "\\|")
+
+    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"

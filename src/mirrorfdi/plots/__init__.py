@@ -4,6 +4,9 @@ They build `matplotlib.figure.Figure` objects directly (no pyplot), so they touc
 matplotlib state and work headless.
 """
 
+from ._comparison_plots import channel_comparison_plot as channel_comparison_plot
+from ._comparison_plots import event_timeline_plot as event_timeline_plot
+from ._comparison_plots import state_error_plot as state_error_plot
 from ._estimates_plot import estimates_plot as estimates_plot
 from ._estimates_plot import lyapunov_plot as lyapunov_plot
 from ._isolability_plot import isolability_angles_plot as isolability_angles_plot

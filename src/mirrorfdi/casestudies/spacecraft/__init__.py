@@ -504,7 +504,9 @@ def run_scenario(
         raise ValueError(f"horizon {horizon} s must be a whole number of steps dt = {dt} s.")
     system = Spacecraft(elevation=elevation, wheel_momentum=wheel_momentum)
     controller = AttitudePD(system)
-    noise = measurement_noise(noise_std, noise_std, system=system) if noise_std > 0 else None
+    # Zero noise is drawn too (and adds exactly 0): one compiled simulation serves every
+    # noise level, clean runs included.
+    noise = measurement_noise(noise_std, noise_std, system=system)
     trajectory = simulate(
         system,
         controller,
@@ -513,7 +515,7 @@ def run_scenario(
         dt=dt,
         n_steps=n_steps,
         noise=noise,
-        key=jax.random.key(seed) if noise is not None else None,
+        key=jax.random.key(seed),
         observer=observer,
         save_every=save_every,
     ).raise_if_diverged()
@@ -632,3 +634,6 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
     }
     save_estimators(out, system, results["fa"].estimator, results["fs"].estimator, info)
     return json.loads((out / "metadata.json").read_text())
+
+
+from ._reproduce import reproduce as reproduce  # noqa: E402

@@ -1,0 +1,744 @@
+r"""The paper's numerical case study, reproduced end to end (SPEC sections 5, 7 and 8).
+
+Scenarios A and B, each with every method (MD and GD with the learned features, and the
+augmented-state EKF and UKF), without noise and with attitude / rate noise of std
+`NOISE_STD` for several seeds. Decision thresholds are calibrated per method on fault-free
+runs with the same noise (`DECISIONS`), and the same settings serve every scenario: nothing
+is tuned per scenario. What comes out: per run the raw estimates and the truth, metrics,
+alarms and events; across runs the tables, the issue's targets and the paper's claims, each
+checked from the numbers computed here.
+"""
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+NOISE_STD = 1e-4  # rad on attitude, rad/s on rates (SPEC 7)
+METHODS = ("md", "gd", "ekf", "ukf")
+#: Record every 10th 1 ms sample (100 Hz): what the decisions, metrics and figures use.
+SAVE_EVERY = 10
+#: One set of decision settings for every method and scenario.
+DECISIONS = {
+    "eta_window_s": 4.0,  # sliding window of the effectiveness estimate
+    "dwell_s": 0.25,  # above the threshold this long to raise an alarm
+    "clear_after_s": 1.0,  # below it this long to clear one (sinusoidal faults cross zero)
+    "arm_after_s": 5.0,  # the observer's start transient (5 mrad initial error) is not a fault
+    "false_alarm_rate_per_run": 0.01,
+    "margin": 1.2,  # thresholds = margin x the calibrated quantile of fault-free peaks
+    "actuator_floor": 0.05,  # an effectiveness change inside the 0.05 band is not reported
+    "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
+}
+#: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
+#: attitude error (5 mrad) and exact rates; eta and fs random walks whose rates allow the
+#: step faults of the scenarios to be tracked within seconds; R: the noise variance.
+KALMAN = {
+    "P0": (1e-4,) * 3 + (1e-6,) * 3 + (1e-2,) * 4 + (1e-4,) * 3,
+    "q": (1e-8,) * 6 + (1e-2,) * 4 + (1e-3,) * 3,
+    "R": (NOISE_STD**2,) * 6,
+}
+HEALTHY_WHEELS = (0, 3)
+FAULTY_WHEELS = {1: (20.0, 50.0), 2: (10.0, 35.0)}  # wheel index: fault window (s)
+FAULTY_SENSORS = {0: (15.0, 50.0), 1: (20.0, 55.0)}  # roll, pitch
+FIRST_FAULT_S = 10.0
+SETTLE_S = 5.0  # targets are checked from 5 s after an onset (and after the first 5 s)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    scenario: str
+    method: str
+    noise: bool
+    seed: int = 0
+
+    @property
+    def label(self) -> str:
+        return f"{self.scenario}-{self.method}" + (f"-noise-{self.seed}" if self.noise else "")
+
+
+def plan(methods=METHODS, seeds=3, scenarios=("A", "B")) -> list[RunSpec]:
+    """Calibration runs (fault-free, with noise, seeds 1000 + i) then the scenario runs."""
+    calib = [RunSpec("nominal", m, True, 1000 + i) for m in methods for i in range(seeds)]
+    runs = [
+        RunSpec(s, m, noise, seed)
+        for m in methods
+        for s in scenarios
+        for noise, seed in [(False, 0)] + [(True, i) for i in range(seeds)]
+    ]
+    return calib + runs
+
+
+def method_observer(system, method: str, trained: Path | None = None):
+    """The observer of each method, with the case-study settings of every scenario."""
+    from . import observer, observer_initial_state
+
+    if method in ("md", "gd"):
+        return observer(system, method, "learned", trained=trained)
+    from ...observers import AugmentedEKF, AugmentedUKF
+
+    cls = {"ekf": AugmentedEKF, "ukf": AugmentedUKF}.get(method)
+    if cls is None:
+        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}.")
+    return cls(
+        x_hat0=observer_initial_state(system), **{k: jnp.asarray(v) for k, v in KALMAN.items()}
+    )
+
+
+def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.ndarray]:
+    """Co-simulate one run; the observer's `ESTIMATE_ARRAYS`, ``eta_hat``, and the truth."""
+    from ...decisions import effectiveness
+    from ...observers import from_trajectory
+    from . import run_scenario, scenario
+
+    case = run_scenario(
+        spec.scenario,
+        horizon=horizon,
+        noise_std=NOISE_STD if spec.noise else 0.0,
+        seed=spec.seed,
+        observer=obs,
+        save_every=SAVE_EVERY,
+    )
+    traj = case.trajectory
+    run = from_trajectory(system, obs, traj).raise_if_diverged()
+    out = run.arrays()
+    out["eta_hat"] = effectiveness(
+        out["t"], np.asarray(run.u), out["fa_hat"], window=DECISIONS["eta_window_s"]
+    )
+    chosen = scenario(spec.scenario)
+    out.update(
+        u=np.asarray(run.u),
+        x=np.asarray(traj.x),
+        eta=np.asarray(traj.eta),
+        fa=np.asarray(traj.fa),
+        fs=np.asarray(traj.fs),
+        fa_active=np.asarray(jax.vmap(chosen.actuator_active)(traj.t)),
+        fs_active=np.asarray(jax.vmap(chosen.sensor_active)(traj.t)),
+    )
+    return out
+
+
+def _statistics(r):
+    from ...decisions import fdi_statistics
+
+    return fdi_statistics(r["eta_hat"], r["fs_hat"])
+
+
+def calibrate(runs: list[dict], system):
+    """Thresholds of one method from its fault-free runs."""
+    from ...decisions import calibrate_thresholds
+
+    m = system.n_actuator_faults
+    floor = np.array([DECISIONS["actuator_floor"]] * m + [0.0] * system.n_sensor_faults)
+    return calibrate_thresholds(
+        runs[0]["t"],
+        np.stack([_statistics(r) for r in runs]),
+        dwell=DECISIONS["dwell_s"],
+        false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
+        margin=DECISIONS["margin"],
+        floor=floor,
+        arm_after=DECISIONS["arm_after_s"],
+    )
+
+
+def channels(system) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    names = tuple(system.actuator_fault_names) + tuple(system.sensor_fault_names)
+    kinds = ("actuator",) * system.n_actuator_faults + ("sensor",) * system.n_sensor_faults
+    return names, kinds
+
+
+def decide(r: dict, threshold, system):
+    from ...decisions import detect
+
+    names, kinds = channels(system)
+    return detect(
+        r["t"],
+        _statistics(r),
+        threshold,
+        dwell=DECISIONS["dwell_s"],
+        clear_after=DECISIONS["clear_after_s"],
+        arm_after=DECISIONS["arm_after_s"],
+        channels=names,
+        kinds=kinds,
+        estimate=np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1),
+    )
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(np.square(a)))) if np.size(a) else None
+
+
+def _peak(a):
+    return float(np.abs(a).max()) if np.size(a) else None
+
+
+def evaluate(r: dict, detection, system) -> dict:
+    """Estimation and detection metrics of one run, and the figures the targets need."""
+    from ...metrics import detection_metrics, estimation_metrics
+
+    names, _ = channels(system)
+    t = r["t"]
+    est = estimation_metrics(
+        t,
+        fa=r["fa"],
+        fa_hat=r["fa_hat"],
+        fa_active=r["fa_active"],
+        fs=r["fs"],
+        fs_hat=r["fs_hat"],
+        fs_active=r["fs_active"],
+        x=r["x"],
+        x_hat=r["x_hat"],
+        actuator_names=system.actuator_fault_names,
+        sensor_names=system.sensor_fault_names,
+        state_names=system.state_names,
+        eta=r["eta"],
+        eta_hat=r["eta_hat"],
+        eta_lag=DECISIONS["eta_window_s"],
+    )
+    active = np.concatenate([r["fa_active"], r["fs_active"]], axis=1)
+    det = detection_metrics(
+        t,
+        alarm=detection.alarm,
+        active=active,
+        channels=names,
+        events=detection.events,
+        grace=DECISIONS["grace_s"],
+    )
+    after = t >= SETTLE_S
+    healthy_a = ~r["fa_active"]
+    null = np.array([1.0, -1.0, 1.0, -1.0]) / 2.0  # the wheels' null direction (A n = 0)
+    summary = {
+        "actuator_fault_rmse": _rms(r["fa_hat"] - r["fa"]),
+        "healthy_wheel_leakage_rms": _rms(r["fa_hat"][healthy_a]),
+        "healthy_wheel_leakage_peak": _peak(r["fa_hat"][healthy_a & after[:, None]]),
+        "eta_mean_abs_error_faulty": float(
+            np.mean(
+                [
+                    np.abs(r["eta_hat"] - r["eta"])[r["fa_active"][:, i], i].mean()
+                    for i in range(r["eta"].shape[1])
+                    if r["fa_active"][:, i].any()
+                ]
+            )
+        )
+        if r["fa_active"].any()
+        else None,
+        "attitude_rmse": _rms((r["x_hat"] - r["x"])[after, :3]),
+        "yaw_sensor_peak_after_5s": _peak(r["fs_hat"][after, 2]),
+        "null_direction_rms": _rms(r["fa_hat"] @ null),
+        "true_null_direction_rms": _rms(r["fa"] @ null),
+        "first_alarm_s": detection.first_alarm_s(),
+    }
+    return {
+        "estimation": est,
+        "detection": det,
+        "events": [e.to_json() for e in detection.events],
+        "summary": summary,
+    }
+
+
+def targets_of_run(r: dict, ev: dict, gd_ev: dict | None) -> dict[str, float | None]:
+    """The values the issue's Scenario-B targets are stated on, for one MD run."""
+    t = r["t"]
+    out = {}
+    for i, (a, b) in FAULTY_WHEELS.items():
+        w = (t >= a + SETTLE_S) & (t <= b)
+        out[f"eta_w{i + 1}_max_error_from_5s"] = _peak((r["eta_hat"] - r["eta"])[w, i])
+    for i in HEALTHY_WHEELS:
+        out[f"eta_w{i + 1}_max_deviation_after_5s"] = _peak(r["eta_hat"][t >= SETTLE_S, i] - 1)
+    healthy = {f"wheel {i + 1}" for i in HEALTHY_WHEELS}
+    out["healthy_wheel_alarms"] = sum(1 for e in ev["events"] if e["channel"] in healthy)
+    for j, (a, b) in FAULTY_SENSORS.items():
+        w = (t >= a) & (t <= b)
+        err, rms = _rms(r["fs_hat"][w, j] - r["fs"][w, j]), _rms(r["fs"][w, j])
+        out[f"fs_{'rp'[j]}_rmse_over_fault_rms"] = None if err is None else err / rms
+    out["yaw_peak_after_5s"] = ev["summary"]["yaw_sensor_peak_after_5s"]
+    first = ev["summary"]["first_alarm_s"]
+    out["alarms_before_first_fault"] = int(first is not None and first < FIRST_FAULT_S)
+    delays = [m["max_delay_s"] for m in ev["detection"]["channels"].values() if m["windows"]]
+    out["max_detection_delay_s"] = (
+        None if any(d is None for d in delays) else max(delays, default=None)
+    )
+    out["missed_detections"] = ev["detection"]["missed"]
+    if gd_ev is not None:
+        s, g = ev["summary"], gd_ev["summary"]
+        out["actuator_rmse_md_over_gd"] = s["actuator_fault_rmse"] / g["actuator_fault_rmse"]
+        out["leakage_md_over_gd"] = s["healthy_wheel_leakage_rms"] / g["healthy_wheel_leakage_rms"]
+    return out
+
+
+#: (key, rule, limit) of each target; rule "le": value <= limit.
+TARGET_RULES = [
+    ("eta_w2_max_error_from_5s", "le", 0.05, "wheel 2: |eta_hat - eta| from 5 s after onset"),
+    ("eta_w3_max_error_from_5s", "le", 0.05, "wheel 3: |eta_hat - eta| from 5 s after onset"),
+    ("eta_w1_max_deviation_after_5s", "le", 0.05, "wheel 1: |eta_hat - 1| after 5 s"),
+    ("eta_w4_max_deviation_after_5s", "le", 0.05, "wheel 4: |eta_hat - 1| after 5 s"),
+    ("healthy_wheel_alarms", "le", 0, "alarms on wheels 1 and 4"),
+    ("fs_r_rmse_over_fault_rms", "le", 0.2, "roll sensor: RMSE / fault RMS over its window"),
+    ("fs_p_rmse_over_fault_rms", "le", 0.2, "pitch sensor: RMSE / fault RMS over its window"),
+    ("yaw_peak_after_5s", "le", 2e-3, "healthy yaw sensor: peak |fs_hat| after 5 s (rad)"),
+    ("alarms_before_first_fault", "le", 0, "alarms before the first fault (10 s)"),
+    ("max_detection_delay_s", "le", 3.0, "largest detection delay over faulty channels (s)"),
+    ("missed_detections", "le", 0, "missed fault windows"),
+    ("actuator_rmse_md_over_gd", "lt", 1.0, "actuator fault RMSE, MD / GD"),
+    ("leakage_md_over_gd", "lt", 1.0, "healthy-wheel leakage RMS, MD / GD"),
+]
+
+
+def _met(value, rule, limit):
+    if value is None:
+        return False
+    return value <= limit if rule == "le" else value < limit
+
+
+def check_targets(clean: dict, noisy: list[dict]) -> list[dict]:
+    rows = []
+    for key, rule, limit, what in TARGET_RULES:
+        v = clean.get(key)
+        values = [n.get(key) for n in noisy]
+        med = None if not values or any(x is None for x in values) else float(np.median(values))
+        rows.append(
+            {
+                "target": key,
+                "what": what,
+                "limit": limit,
+                "rule": "<=" if rule == "le" else "<",
+                "clean": v,
+                "clean_met": _met(v, rule, limit),
+                "noise_median": med,
+                "noise_met": _met(med, rule, limit),
+            }
+        )
+    return rows
+
+
+def _median(values):
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def claims(table: dict) -> list[dict]:
+    """The paper's three claims (SPEC 8), checked on the clean runs and on the noise median.
+
+    ``table[(scenario, method, "clean"|"noise")]`` is a run summary (medians for noise)."""
+    out = []
+    for cond in ("clean", "noise"):
+        for s in ("A", "B"):
+            md, gd = table.get((s, "md", cond)), table.get((s, "gd", cond))
+            if md is None or gd is None:
+                continue
+            ratio = md["attitude_rmse"] / gd["attitude_rmse"]
+            out.append(
+                {
+                    "claim": "similar state error for MD and GD",
+                    "scenario": s,
+                    "condition": cond,
+                    "rule": "attitude RMSE ratio MD/GD within [0.8, 1.25]",
+                    "values": {
+                        "md": md["attitude_rmse"],
+                        "gd": gd["attitude_rmse"],
+                        "ratio": ratio,
+                    },
+                    "holds": bool(0.8 <= ratio <= 1.25),
+                }
+            )
+            out.append(
+                {
+                    "claim": "MD estimates actuator faults more accurately",
+                    "scenario": s,
+                    "condition": cond,
+                    "rule": "MD below GD on actuator-fault RMSE and on mean eta error of the "
+                    "faulty wheels",
+                    "values": {
+                        "md_rmse": md["actuator_fault_rmse"],
+                        "gd_rmse": gd["actuator_fault_rmse"],
+                        "md_eta_error": md["eta_mean_abs_error_faulty"],
+                        "gd_eta_error": gd["eta_mean_abs_error_faulty"],
+                    },
+                    "holds": bool(
+                        md["actuator_fault_rmse"] < gd["actuator_fault_rmse"]
+                        and md["eta_mean_abs_error_faulty"] < gd["eta_mean_abs_error_faulty"]
+                    ),
+                }
+            )
+            if s == "B":
+                out.append(
+                    {
+                        "claim": "MD keeps the healthy yaw sensor channel near zero, GD drifts",
+                        "scenario": s,
+                        "condition": cond,
+                        "rule": "peak |fs_hat yaw| after 5 s: MD <= 2 mrad and below GD",
+                        "values": {
+                            "md": md["yaw_sensor_peak_after_5s"],
+                            "gd": gd["yaw_sensor_peak_after_5s"],
+                        },
+                        "holds": bool(
+                            md["yaw_sensor_peak_after_5s"] <= 2e-3
+                            and md["yaw_sensor_peak_after_5s"] < gd["yaw_sensor_peak_after_5s"]
+                        ),
+                    }
+                )
+    return out
+
+
+SUMMARY_COLUMNS = [
+    ("actuator_fault_rmse", "fa RMSE (mN m)", 1e3),
+    ("eta_mean_abs_error_faulty", "eta err faulty", 1.0),
+    ("healthy_wheel_leakage_rms", "leak RMS (mN m)", 1e3),
+    ("healthy_wheel_leakage_peak", "leak peak (mN m)", 1e3),
+    ("attitude_rmse", "attitude RMSE (mrad)", 1e3),
+    ("yaw_sensor_peak_after_5s", "yaw peak (mrad)", 1e3),
+    ("fs_roll_rmse", "roll fs RMSE (mrad)", 1e3),
+    ("fs_pitch_rmse", "pitch fs RMSE (mrad)", 1e3),
+    ("max_delay_s", "max delay (s)", 1.0),
+    ("false_alarms", "false alarms", 1),
+    ("missed", "missed", 1),
+]
+
+
+def _flat_summary(ev: dict) -> dict:
+    s = dict(ev["summary"])
+    sensors = ev["estimation"]["sensors"]
+    s["fs_roll_rmse"] = sensors["roll"]["rmse_fault"]
+    s["fs_pitch_rmse"] = sensors["pitch"]["rmse_fault"]
+    delays = [m["max_delay_s"] for m in ev["detection"]["channels"].values() if m["windows"]]
+    s["max_delay_s"] = None if not delays or None in delays else max(delays)
+    s["false_alarms"] = ev["detection"]["false_alarms"]
+    s["missed"] = ev["detection"]["missed"]
+    return s
+
+
+def reproduce(
+    out: Path,
+    *,
+    methods=METHODS,
+    seeds: int = 3,
+    horizon: float = 60.0,
+    trained: Path | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> dict:
+    """Run the whole case study into ``out``; return the metrics written to metrics.json."""
+    from ...metrics import markdown_table
+    from . import Spacecraft
+
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise ValueError(f"unknown methods {unknown}: expected some of {', '.join(METHODS)}.")
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1 (calibration needs fault-free runs), got {seeds}.")
+    for needed in ("md", "gd"):
+        if needed not in methods:
+            raise ValueError("the paper's comparison needs both md and gd among the methods.")
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    system = Spacecraft()
+    specs = plan(methods, seeds)
+    results, observers = {}, {}
+    for k, spec in enumerate(specs):
+        if progress:
+            progress(k, len(specs), spec.label)
+        if spec.method not in observers:
+            observers[spec.method] = method_observer(system, spec.method, trained)
+        r = simulate_run(spec, system, observers[spec.method], horizon=horizon)
+        results[spec] = r
+        folder = out / "runs" / spec.label
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            folder / "estimates.npz",
+            **{k: r[k] for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "r", "missing")},
+        )
+        np.savez_compressed(
+            folder / "truth.npz",
+            **{k: r[k] for k in ("t", "x", "eta", "fa", "fs", "u", "fa_active", "fs_active")},
+        )
+    if progress:
+        progress(len(specs), len(specs), "decisions and metrics")
+    names, _ = channels(system)
+    calibration = {
+        m: calibrate(
+            [r for s, r in results.items() if s.scenario == "nominal" and s.method == m], system
+        )
+        for m in methods
+    }
+    evaluations, detections = {}, {}
+    for spec, r in results.items():
+        det = decide(r, calibration[spec.method].threshold, system)
+        ev = evaluate(r, det, system)
+        evaluations[spec] = ev
+        detections[spec] = det
+        (out / "runs" / spec.label / "metrics.json").write_text(json.dumps(ev, indent=2) + "\n")
+    # one summary per scenario, method and condition (noise: the median over seeds)
+    table = {}
+    for s in ("A", "B"):
+        for m in methods:
+            clean = _flat_summary(evaluations[RunSpec(s, m, False)])
+            noisy = [_flat_summary(evaluations[RunSpec(s, m, True, i)]) for i in range(seeds)]
+            table[(s, m, "clean")] = clean
+            table[(s, m, "noise")] = {k: _median([n[k] for n in noisy]) for k in clean}
+    md_b = [RunSpec("B", "md", False)] + [RunSpec("B", "md", True, i) for i in range(seeds)]
+    target_values = [
+        targets_of_run(
+            results[s],
+            evaluations[s],
+            evaluations[dataclasses.replace(s, method="gd")],
+        )
+        for s in md_b
+    ]
+    targets = check_targets(target_values[0], target_values[1:])
+    claim_rows = claims(table)
+    metrics = {
+        "settings": {
+            "horizon_s": horizon,
+            "noise_std": NOISE_STD,
+            "seeds": seeds,
+            "methods": list(methods),
+            "features": "learned",
+            "trained": str(trained) if trained else "shipped",
+            "decisions": DECISIONS,
+            "kalman": {k: list(v) for k, v in KALMAN.items()},
+            "record_rate_hz": 1.0 / (SAVE_EVERY * 1e-3),
+        },
+        "thresholds": {m: c.to_json(names) for m, c in calibration.items()},
+        "summary": {f"{s}-{m}-{c}": v for (s, m, c), v in table.items()},
+        "targets": targets,
+        "target_values_per_run": {s.label: v for s, v in zip(md_b, target_values)},
+        "claims": claim_rows,
+        "runs": {s.label: evaluations[s] for s in specs},
+    }
+    figures = _figures(out, results, detections, system, methods, seeds)
+    metrics["figures"] = figures
+    metrics["wall_s"] = time.perf_counter() - start
+    from ... import __version__
+
+    metrics["mirrorfdi_version"] = __version__
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "report.md").write_text(_report(metrics, table, methods, seeds, markdown_table))
+    return metrics
+
+
+def _figures(out, results, detections, system, methods, seeds) -> list[str]:
+    from ...geometry import default_order, isolability_along, relative_degree
+    from ...plots import (
+        channel_comparison_plot,
+        event_timeline_plot,
+        isolability_angles_plot,
+        state_error_plot,
+    )
+    from . import nominal_samples
+
+    mrad = 1e3
+    written = []
+
+    def save(fig, name):
+        fig.savefig(out / name, dpi=100)
+        written.append(name)
+
+    for s in ("A", "B"):
+        runs = {m: results[RunSpec(s, m, False)] for m in methods}
+        t = runs["md"]["t"]
+        save(
+            state_error_plot(
+                t,
+                {
+                    m.upper(): r["x_hat"][:, :3] - r["x"][:, :3]
+                    for m, r in runs.items()
+                    if m in ("md", "gd")
+                },
+                tuple(system.state_names[:3]),
+                scale=mrad,
+                unit="mrad",
+                title=f"Scenario {s}: attitude estimation error, MD vs GD (no noise)",
+            ),
+            f"state_error_{s}.png",
+        )
+        save(
+            channel_comparison_plot(
+                t,
+                {m.upper(): r["eta_hat"] for m, r in runs.items()},
+                runs["md"]["eta"],
+                tuple(system.actuator_fault_names),
+                ylabel=r"$\hat\eta$",
+                band=0.05,
+                ylim=(-0.1, 1.5),
+                title=f"Scenario {s}: wheel effectiveness (window {DECISIONS['eta_window_s']:g} s) "
+                "against the truth +-0.05 (no noise)",
+            ),
+            f"eta_{s}.png",
+        )
+        save(
+            channel_comparison_plot(
+                t,
+                {m.upper(): r["fa_hat"] for m, r in runs.items()},
+                runs["md"]["fa"],
+                tuple(system.actuator_fault_names),
+                ylabel="$f_a$ (mN m)",
+                scale=1e3,
+                title=f"Scenario {s}: actuator fault estimates against the truth (no noise)",
+            ),
+            f"actuator_faults_{s}.png",
+        )
+        if s == "B":
+            save(
+                channel_comparison_plot(
+                    t,
+                    {m.upper(): r["fs_hat"] for m, r in runs.items()},
+                    runs["md"]["fs"],
+                    tuple(system.sensor_fault_names),
+                    ylabel="$f_s$ (mrad)",
+                    scale=mrad,
+                    title="Scenario B: sensor fault estimates against the truth (no noise)",
+                ),
+                "sensor_faults_B.png",
+            )
+        active = np.concatenate([runs["md"]["fa_active"], runs["md"]["fs_active"]], axis=1)
+        save(
+            event_timeline_plot(
+                t,
+                {m.upper(): detections[RunSpec(s, m, False)].alarm for m in methods},
+                active,
+                channels(system)[0],
+                title=f"Scenario {s}: alarms (no noise)",
+            ),
+            f"events_{s}.png",
+        )
+    nominal = nominal_samples(sample_step=0.1)
+    order = default_order(relative_degree(system, nominal.x[0]))
+    report = isolability_along(system, nominal.t, nominal.x, nominal.u_cmd, order=order)
+    save(isolability_angles_plot(report), "isolability.png")
+    return written
+
+
+def _report(metrics, table, methods, seeds, markdown_table) -> str:
+    s = metrics["settings"]
+    lines = [
+        "# mirrorfdi: the spacecraft case study, reproduced",
+        "",
+        f"Scenarios A and B of SPEC section 7, {s['horizon_s']:g} s, methods "
+        f"{', '.join(m.upper() for m in methods)} (MD and GD with the learned features); "
+        f"without noise and with noise std {s['noise_std']:g} rad and rad/s over {seeds} "
+        "seeds (noise rows: medians over the seeds). Decision thresholds calibrated per method "
+        f"on {seeds} fault-free noisy runs; the same settings serve every scenario. "
+        f"Produced by `mirrorfdi reproduce` (mirrorfdi {metrics['mirrorfdi_version']}) in "
+        f"{metrics['wall_s']:.0f} s.",
+        "",
+        "## Targets (Scenario B, MD)",
+        "",
+    ]
+    rows = [
+        [
+            r["what"],
+            f"{r['rule']} {r['limit']:g}",
+            r["clean"],
+            "met" if r["clean_met"] else "**not met**",
+            r["noise_median"],
+            "met" if r["noise_met"] else "**not met**",
+        ]
+        for r in metrics["targets"]
+    ]
+    lines.append(markdown_table(["target", "limit", "no noise", "", "noise (median)", ""], rows))
+    lines += ["## The paper's claims", ""]
+    rows = [
+        [
+            c["claim"],
+            c["scenario"],
+            c["condition"],
+            c["rule"],
+            ", ".join(f"{k} {v:.3g}" for k, v in c["values"].items()),
+            "holds" if c["holds"] else "**does not hold**",
+        ]
+        for c in metrics["claims"]
+    ]
+    lines.append(markdown_table(["claim", "scenario", "runs", "rule", "values", ""], rows))
+    lines += ["## Metrics", ""]
+    header = ["scenario", "method", "runs"] + [c[1] for c in SUMMARY_COLUMNS]
+    rows = []
+    for (sc_, m, cond), v in table.items():
+        rows.append(
+            [sc_, m.upper(), cond]
+            + [
+                None if v[k] is None else (v[k] * f if f != 1 else v[k])
+                for k, _, f in SUMMARY_COLUMNS
+            ]
+        )
+    lines.append(markdown_table(header, rows))
+    lines += [
+        "fa RMSE over all wheels and the whole run; eta err: mean |eta_hat - eta| over the "
+        "faulty wheels' windows; leakage: fa_hat of wheels while healthy (RMS; peak after "
+        "5 s); attitude RMSE after 5 s; yaw peak: healthy yaw sensor estimate after 5 s; "
+        "roll / pitch fs RMSE over their fault windows; delays, false alarms and missed "
+        "detections from the calibrated alarms.",
+        "",
+        "## Thresholds",
+        "",
+    ]
+    names = list(next(iter(metrics["thresholds"].values()))["threshold"])
+    rows = [
+        [m.upper()] + [c["threshold"][n] for n in names] + [c["n_runs"]]
+        for m, c in metrics["thresholds"].items()
+    ]
+    lines.append(markdown_table(["method"] + names + ["runs"], rows))
+    d = s["decisions"]
+    lines += [
+        f"Statistics |1 - eta_hat| per wheel and |fs_hat| (rad) per sensor; alarm after "
+        f"{d['dwell_s']:g} s above, clear after {d['clear_after_s']:g} s below, armed from "
+        f"{d['arm_after_s']:g} s; threshold = {d['margin']:g} x the largest fault-free peak "
+        f"of the dwell-filtered statistic (with {seeds} calibration runs a per-run "
+        f"false-alarm rate of {d['false_alarm_rate_per_run']:g} cannot be resolved: the "
+        f"quantile is the largest peak), at least {d['actuator_floor']:g} on the wheels.",
+        "",
+        "## Events (Scenario B, no noise)",
+        "",
+    ]
+    rows = []
+    for m in methods:
+        for e in metrics["runs"][f"B-{m}"]["events"]:
+            rows.append([m.upper(), e["channel"], e["detected_at"], e["cleared_at"], e["size"]])
+    lines.append(
+        markdown_table(["method", "channel", "detected at (s)", "cleared at (s)", "size"], rows)
+    )
+    lines += [
+        "size: median eta_hat for a wheel, the largest |fs_hat| (rad, signed) for a sensor.",
+        "",
+    ]
+    md_b, gd_b = metrics["runs"]["B-md"]["summary"], metrics["runs"]["B-gd"]["summary"]
+    lines += [
+        "## Why GD spreads a one-wheel fault over all four wheels",
+        "",
+        "The adaptation gradient of every wheel is phi_a times z = g^T M L r, and z lies in "
+        "the span of the body-torque directions A^T: it has no component along the wheels' "
+        "null direction n = (1, -1, 1, -1)/2 (A n = 0). Gradient descent therefore never "
+        "moves n^T fa_hat from its start, while a one-wheel fault has n^T fa != 0; the "
+        "estimate that fits the output is the least-norm one, which spreads the fault over "
+        "all four wheels. The elastic-net mirror map scales each weight's rate by the "
+        "inverse of its curvature, which is large for empty weights and small for grown "
+        "ones, so MD leaves the null direction and prefers the sparse explanation. Measured "
+        f"here on Scenario B without noise: RMS of n^T fa_hat is {md_b['null_direction_rms']:.3g} "
+        f"N m for MD and {gd_b['null_direction_rms']:.3g} N m for GD, against "
+        f"{md_b['true_null_direction_rms']:.3g} N m for the truth.",
+        "",
+        "## Figures",
+        "",
+    ]
+    captions = {
+        "state_error": "attitude estimation error per angle, MD vs GD",
+        "eta": "effectiveness per wheel against the truth",
+        "actuator_faults": "actuator fault estimates per wheel",
+        "sensor_faults": "sensor fault estimates per channel",
+        "events": "alarm timeline",
+        "isolability": "isolability: minimal principal angles along the nominal trajectory",
+    }
+    for f in metrics["figures"]:
+        stem = f.removesuffix(".png")
+        key, _, scen = stem.rpartition("_") if stem != "isolability" else (stem, "", "")
+        cap = captions.get(key, stem) + (f" (Scenario {scen})" if scen else "")
+        lines += [f"![{cap}]({f})", ""]
+    lines += [
+        "Every run's raw estimates (`runs/<label>/estimates.npz`, the `mirrorfdi observe` "
+        "format), truth (`truth.npz`: x, eta, fa, fs, u, fault windows) and metrics "
+        "(`metrics.json`) are in `runs/`; `metrics.json` here holds everything above.",
+        "",
+    ]
+    return "\n".join(lines)
