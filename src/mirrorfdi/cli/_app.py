@@ -2,6 +2,7 @@
 
 import enum
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -306,38 +307,6 @@ def train(
     )
 
 
-def _load_telemetry(path: Path, system):
-    """(t, y, u, input key, truth or None) from a file with trajectory.npz's arrays."""
-    if not path.is_file():
-        raise ValueError(f"telemetry file {path} does not exist.")
-    try:
-        data = np.load(path)
-    except (OSError, ValueError) as err:
-        raise ValueError(f"cannot read telemetry {path} as .npz: {err}") from err
-    with data:
-        keys = set(data.files)
-        missing = {"t", "y"} - keys
-        if missing or not keys & {"u_cmd", "u_applied"}:
-            raise ValueError(
-                f"telemetry {path} must hold arrays t, y and u_cmd (or u_applied); it holds "
-                f"{sorted(keys)}."
-            )
-        # The observer's model takes the commanded input; u_applied already contains the
-        # actuator faults, so it is used only when no command was recorded.
-        key = "u_cmd" if "u_cmd" in keys else "u_applied"
-        arrays = {k: np.asarray(data[k], dtype=float) for k in keys}
-    truth = None
-    if {"x", "eta", "fa", "fs"} <= keys:
-        truth = {k: arrays[k] for k in ("x", "eta", "fa", "fs")}
-        bad = [k for k, v in truth.items() if v.shape[:1] != arrays["t"].shape]
-        if bad:
-            raise ValueError(
-                f"telemetry {path}: the truth arrays {bad} do not have one row per sample of t "
-                f"({arrays['t'].shape[0]})."
-            )
-    return arrays["t"], arrays["y"], arrays[key], key, truth
-
-
 @app.command()
 def observe(
     system: SystemName = typer.Argument(..., help="Case study to observe."),
@@ -353,7 +322,9 @@ def observe(
     seed: int = typer.Option(0, help="Seed of the measurement noise."),
     horizon: float = typer.Option(60.0, help="Simulated time (s)."),
     telemetry: Path | None = typer.Option(
-        None, help="Run offline on this .npz (t, y, u_cmd or u_applied) instead of simulating."
+        None,
+        help="Run offline on this telemetry (.npz with t, y, u_cmd; or .csv / .parquet, "
+        "docs/observers.md) instead of simulating.",
     ),
     substeps: int = typer.Option(1, help="Telemetry: observer steps per telemetry sample."),
     window: float = typer.Option(4.0, help="Sliding window of the effectiveness estimate (s)."),
@@ -366,7 +337,7 @@ def observe(
     from .. import casestudies
     from ..decisions import effectiveness
     from ..metrics import estimation_metrics
-    from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry
+    from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry, read_telemetry
     from ..plots import estimates_plot, lyapunov_plot
 
     study = casestudies.get(system.value)
@@ -394,7 +365,8 @@ def observe(
             np.asarray(jax.vmap(chosen.sensor_active)(traj.t)),
         )
     else:
-        t, y, u, input_key, truth = _load_telemetry(telemetry, model)
+        tel = read_telemetry(telemetry, model)
+        t, y, u, input_key, truth = tel.t, tel.y, tel.u, tel.input_kind, tel.truth
         with console.status(f"Observing {telemetry} offline ({t.size} samples, {law.value})"):
             run = observe_telemetry(model, observer, t, y, u, substeps=substeps)
             run.raise_if_diverged()
@@ -502,6 +474,9 @@ def reproduce(
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
     ),
+    jobs: int = typer.Option(
+        min(2, os.cpu_count() or 1), help="Simulations in parallel processes (default: 2 cores)."
+    ),
 ) -> None:
     """Reproduce the spacecraft case study: scenarios A and B, every method, with and without
     noise; calibrated decisions, metrics, the paper's claims checked, report.md."""
@@ -524,7 +499,13 @@ def reproduce(
             bar.update(task, completed=done, total=total, note=label)
 
         metrics = spacecraft.reproduce(
-            out, methods=chosen, seeds=seeds, horizon=horizon, trained=trained, progress=progress
+            out,
+            methods=chosen,
+            seeds=seeds,
+            horizon=horizon,
+            trained=trained,
+            jobs=jobs,
+            progress=progress,
         )
     met = sum(r["clean_met"] for r in metrics["targets"])
     holds = sum(c["holds"] for c in metrics["claims"])
@@ -533,6 +514,59 @@ def reproduce(
         f"{len(metrics['runs'])} runs in {out}/runs ({metrics['wall_s']:.0f} s); targets met "
         f"without noise: {met}/{len(metrics['targets'])}; claims holding: "
         f"{holds}/{len(metrics['claims'])}"
+    )
+
+
+class Method(enum.StrEnum):
+    md = "md"
+    gd = "gd"
+    ekf = "ekf"
+    ukf = "ukf"
+
+
+@app.command()
+def diagnose(
+    file: Path = typer.Argument(..., help="Telemetry: .npz (t, y, u_cmd), .csv or .parquet."),
+    system: SystemName = typer.Option(SystemName.spacecraft, help="Model of the telemetry."),
+    out: Path = typer.Option(..., help="Output folder: report.md, diagnosis.json, figures."),
+    method: Method = typer.Option(Method.md, help="Estimator: md, gd, ekf or ukf."),
+    thresholds: Path | None = typer.Option(
+        None, help="Take the thresholds from a `mirrorfdi reproduce` metrics.json."
+    ),
+    calibration_runs: int = typer.Option(
+        3, help="Otherwise calibrate on this many fault-free simulated runs at the file's rate."
+    ),
+    noise: float = typer.Option(
+        1e-4, help="Measurement-noise std (rad, rad/s) of the calibration runs."
+    ),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+) -> None:
+    """Diagnose recorded telemetry: observer, calibrated decisions, events and a report."""
+    from .. import casestudies
+
+    study = casestudies.get(system.value)
+    with console.status("Reading the telemetry") as status:
+        result = study.diagnose(
+            file,
+            out,
+            method=method.value,
+            thresholds=thresholds,
+            calibration_runs=calibration_runs,
+            noise_std=noise,
+            trained=trained,
+            progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
+        )
+    for e in result["events"]:
+        cleared = "still on" if e["cleared_at"] is None else f"cleared {e['cleared_at']:.2f} s"
+        console.print(
+            f"{e['channel']:>8}: detected {e['detected_at']:.2f} s, {cleared}, size {e['size']:.3g}"
+        )
+    isolated = ", ".join(result["isolated"]) or "none"
+    console.print(
+        f"isolated: {isolated}; [green]wrote[/] {out}/report.md, diagnosis.json, estimates.npz, "
+        "estimates.png, events.png"
     )
 
 

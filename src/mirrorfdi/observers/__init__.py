@@ -19,3 +19,6 @@ from ._runs import ESTIMATE_ARRAYS as ESTIMATE_ARRAYS
 from ._runs import ObserverRun as ObserverRun
 from ._runs import from_trajectory as from_trajectory
 from ._runs import observe_telemetry as observe_telemetry
+from ._telemetry import Telemetry as Telemetry
+from ._telemetry import read_telemetry as read_telemetry
+from ._telemetry import telemetry_columns as telemetry_columns

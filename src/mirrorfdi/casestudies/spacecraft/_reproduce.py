@@ -11,6 +11,7 @@ checked from the numbers computed here.
 
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,6 +47,28 @@ HEALTHY_WHEELS = (0, 3)
 FAULTY_WHEELS = {1: (20.0, 50.0), 2: (10.0, 35.0)}  # wheel index: fault window (s)
 FAULTY_SENSORS = {0: (15.0, 50.0), 1: (20.0, 55.0)}  # roll, pitch
 FIRST_FAULT_S = 10.0
+#: What happens when in Scenario B, to say where a target is missed.
+SCENARIO_B_EVENTS = (
+    (0.0, "the start (observer 5 mrad off in attitude)"),
+    (10.0, "wheel 3's fault onset"),
+    (15.0, "the roll sensor fault's onset"),
+    (20.0, "the onsets of wheel 2's and the pitch sensor's faults"),
+    (35.0, "wheel 3's recovery"),
+    (50.0, "wheel 2's recovery and the end of the roll sensor fault"),
+    (55.0, "the end of the pitch sensor fault"),
+)
+
+
+def _num(x, scale: float = 1.0, spec: str = ".3g") -> str:
+    """A number for the report's prose; an en dash where the run had no such time."""
+    return "–" if x is None else format(x * scale, spec)
+
+
+def _after_event(t: float) -> str:
+    at, what = max((e for e in SCENARIO_B_EVENTS if e[0] <= t), key=lambda e: e[0])
+    return f"t = {t:.2f} s, {t - at:.2f} s after {what}"
+
+
 SETTLE_S = 5.0  # targets are checked from 5 s after an onset (and after the first 5 s)
 
 
@@ -122,6 +145,39 @@ def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.
     return out
 
 
+_WORKER: dict = {}
+
+
+def _run_one(spec: RunSpec, horizon: float, trained: Path | None):
+    """One run in this process, with the observers built once per process."""
+    from ... import enable_x64
+    from . import Spacecraft
+
+    enable_x64()  # a spawned worker starts in JAX's default 32-bit mode
+    system = _WORKER.setdefault("system", Spacecraft())
+    key = (spec.method, trained)
+    if key not in _WORKER:
+        _WORKER[key] = method_observer(system, spec.method, trained)
+    return spec, simulate_run(spec, system, _WORKER[key], horizon=horizon)
+
+
+def _run_all(specs, horizon, trained, jobs):
+    """(spec, result) as the runs finish."""
+    if jobs == 1:
+        for spec in specs:
+            yield _run_one(spec, horizon, trained)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn, not fork: a forked JAX runtime can deadlock
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(jobs, mp_context=context) as pool:
+        futures = [pool.submit(_run_one, spec, horizon, trained) for spec in specs]
+        for future in as_completed(futures):
+            yield future.result()
+
+
 def _statistics(r):
     from ...decisions import fdi_statistics
 
@@ -152,6 +208,7 @@ def channels(system) -> tuple[tuple[str, ...], tuple[str, ...]]:
 
 
 def decide(r: dict, threshold, system):
+    """Alarms and events of one run (arms `DECISIONS` ``arm_after_s`` after its first sample)."""
     from ...decisions import detect
 
     names, kinds = channels(system)
@@ -161,7 +218,7 @@ def decide(r: dict, threshold, system):
         threshold,
         dwell=DECISIONS["dwell_s"],
         clear_after=DECISIONS["clear_after_s"],
-        arm_after=DECISIONS["arm_after_s"],
+        arm_after=float(r["t"][0]) + DECISIONS["arm_after_s"],
         channels=names,
         kinds=kinds,
         estimate=np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1),
@@ -228,6 +285,8 @@ def evaluate(r: dict, detection, system) -> dict:
         else None,
         "attitude_rmse": _rms((r["x_hat"] - r["x"])[after, :3]),
         "yaw_sensor_peak_after_5s": _peak(r["fs_hat"][after, 2]),
+        "yaw_sensor_peak_at_s": float(t[after][np.argmax(np.abs(r["fs_hat"][after, 2]))]),
+        "yaw_sensor_peak_after_20s": _peak(r["fs_hat"][t >= 20.0, 2]),
         "null_direction_rms": _rms(r["fa_hat"] @ null),
         "true_null_direction_rms": _rms(r["fa"] @ null),
         "first_alarm_s": detection.first_alarm_s(),
@@ -244,18 +303,27 @@ def targets_of_run(r: dict, ev: dict, gd_ev: dict | None) -> dict[str, float | N
     """The values the issue's Scenario-B targets are stated on, for one MD run."""
     t = r["t"]
     out = {}
+
+    def worst(key, values, where):
+        out[key] = _peak(values[where])
+        if where.any():  # when it happened: the report relates it to the scenario's events
+            out[key + "_at_s"] = float(t[where][np.argmax(np.abs(values[where]))])
+
     for i, (a, b) in FAULTY_WHEELS.items():
         w = (t >= a + SETTLE_S) & (t <= b)
-        out[f"eta_w{i + 1}_max_error_from_5s"] = _peak((r["eta_hat"] - r["eta"])[w, i])
+        worst(f"eta_w{i + 1}_max_error_from_5s", (r["eta_hat"] - r["eta"])[:, i], w)
     for i in HEALTHY_WHEELS:
-        out[f"eta_w{i + 1}_max_deviation_after_5s"] = _peak(r["eta_hat"][t >= SETTLE_S, i] - 1)
+        worst(f"eta_w{i + 1}_max_deviation_after_5s", r["eta_hat"][:, i] - 1, t >= SETTLE_S)
     healthy = {f"wheel {i + 1}" for i in HEALTHY_WHEELS}
-    out["healthy_wheel_alarms"] = sum(1 for e in ev["events"] if e["channel"] in healthy)
+    alarms = [e["detected_at"] for e in ev["events"] if e["channel"] in healthy]
+    out["healthy_wheel_alarms"] = len(alarms)
+    out["healthy_wheel_alarms_at_s"] = alarms
     for j, (a, b) in FAULTY_SENSORS.items():
         w = (t >= a) & (t <= b)
         err, rms = _rms(r["fs_hat"][w, j] - r["fs"][w, j]), _rms(r["fs"][w, j])
         out[f"fs_{'rp'[j]}_rmse_over_fault_rms"] = None if err is None else err / rms
-    out["yaw_peak_after_5s"] = ev["summary"]["yaw_sensor_peak_after_5s"]
+    worst("yaw_peak_after_5s", r["fs_hat"][:, 2], t >= SETTLE_S)
+    out["yaw_peak_after_20s"] = _peak(r["fs_hat"][t >= 20.0, 2])
     first = ev["summary"]["first_alarm_s"]
     out["alarms_before_first_fault"] = int(first is not None and first < FIRST_FAULT_S)
     delays = [m["max_delay_s"] for m in ev["detection"]["channels"].values() if m["windows"]]
@@ -320,6 +388,11 @@ def _median(values):
     return float(np.median(values)) if values else None
 
 
+def _below(a, b) -> bool:
+    """a < b, and false when either is missing (a claim cannot hold on no data)."""
+    return a is not None and b is not None and bool(a < b)
+
+
 def claims(table: dict) -> list[dict]:
     """The paper's three claims (SPEC 8), checked on the clean runs and on the noise median.
 
@@ -358,10 +431,8 @@ def claims(table: dict) -> list[dict]:
                         "md_eta_error": md["eta_mean_abs_error_faulty"],
                         "gd_eta_error": gd["eta_mean_abs_error_faulty"],
                     },
-                    "holds": bool(
-                        md["actuator_fault_rmse"] < gd["actuator_fault_rmse"]
-                        and md["eta_mean_abs_error_faulty"] < gd["eta_mean_abs_error_faulty"]
-                    ),
+                    "holds": _below(md["actuator_fault_rmse"], gd["actuator_fault_rmse"])
+                    and _below(md["eta_mean_abs_error_faulty"], gd["eta_mean_abs_error_faulty"]),
                 }
             )
             if s == "B":
@@ -374,11 +445,12 @@ def claims(table: dict) -> list[dict]:
                         "values": {
                             "md": md["yaw_sensor_peak_after_5s"],
                             "gd": gd["yaw_sensor_peak_after_5s"],
+                            "md_peak_at_s": md["yaw_sensor_peak_at_s"],
+                            "md_after_20s": md["yaw_sensor_peak_after_20s"],
+                            "gd_after_20s": gd["yaw_sensor_peak_after_20s"],
                         },
-                        "holds": bool(
-                            md["yaw_sensor_peak_after_5s"] <= 2e-3
-                            and md["yaw_sensor_peak_after_5s"] < gd["yaw_sensor_peak_after_5s"]
-                        ),
+                        "holds": _below(md["yaw_sensor_peak_after_5s"], 2e-3 * (1 + 1e-12))
+                        and _below(md["yaw_sensor_peak_after_5s"], gd["yaw_sensor_peak_after_5s"]),
                     }
                 )
     return out
@@ -418,31 +490,31 @@ def reproduce(
     seeds: int = 3,
     horizon: float = 60.0,
     trained: Path | None = None,
+    jobs: int = 1,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> dict:
-    """Run the whole case study into ``out``; return the metrics written to metrics.json."""
-    from ...metrics import markdown_table
-    from . import Spacecraft
+    """Run the whole case study into ``out``; return the metrics written to metrics.json.
+
+    ``jobs`` > 1 runs the simulations in that many processes (each run is one sequential
+    scan, so a process keeps one core busy); the results do not depend on it."""
 
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"unknown methods {unknown}: expected some of {', '.join(METHODS)}.")
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1 (calibration needs fault-free runs), got {seeds}.")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}.")
     for needed in ("md", "gd"):
         if needed not in methods:
             raise ValueError("the paper's comparison needs both md and gd among the methods.")
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    system = Spacecraft()
     specs = plan(methods, seeds)
-    results, observers = {}, {}
-    for k, spec in enumerate(specs):
+    results = {}
+    for k, (spec, r) in enumerate(_run_all(specs, horizon, trained, jobs)):
         if progress:
-            progress(k, len(specs), spec.label)
-        if spec.method not in observers:
-            observers[spec.method] = method_observer(system, spec.method, trained)
-        r = simulate_run(spec, system, observers[spec.method], horizon=horizon)
+            progress(k + 1, len(specs), spec.label)
         results[spec] = r
         folder = out / "runs" / spec.label
         folder.mkdir(parents=True, exist_ok=True)
@@ -456,6 +528,29 @@ def reproduce(
         )
     if progress:
         progress(len(specs), len(specs), "decisions and metrics")
+    return analyse(
+        out, results, methods=methods, seeds=seeds, horizon=horizon, trained=trained, start=start
+    )
+
+
+def load_runs(out: Path, methods=METHODS, seeds: int = 3) -> dict:
+    """The results of `reproduce` read back from ``out/runs`` (to redo the analysis)."""
+    results = {}
+    for spec in plan(methods, seeds):
+        folder = out / "runs" / spec.label
+        with np.load(folder / "estimates.npz") as e, np.load(folder / "truth.npz") as t:
+            results[spec] = {**{k: e[k] for k in e.files}, **{k: t[k] for k in t.files}}
+    return results
+
+
+def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, start=None) -> dict:
+    """Decisions, metrics, figures and report from the runs of `plan` (``results[spec]``)."""
+    from ...metrics import markdown_table
+    from . import Spacecraft
+
+    start = time.perf_counter() if start is None else start
+    system = Spacecraft()
+    specs = list(results)
     names, _ = channels(system)
     calibration = {
         m: calibrate(
@@ -639,6 +734,7 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         for r in metrics["targets"]
     ]
     lines.append(markdown_table(["target", "limit", "no noise", "", "noise (median)", ""], rows))
+    lines += _target_notes(metrics)
     lines += ["## The paper's claims", ""]
     rows = [
         [
@@ -646,12 +742,13 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
             c["scenario"],
             c["condition"],
             c["rule"],
-            ", ".join(f"{k} {v:.3g}" for k, v in c["values"].items()),
+            ", ".join(f"{k} {_num(v)}" for k, v in c["values"].items()),
             "holds" if c["holds"] else "**does not hold**",
         ]
         for c in metrics["claims"]
     ]
     lines.append(markdown_table(["claim", "scenario", "runs", "rule", "values", ""], rows))
+    lines += _claim_notes(metrics)
     lines += ["## Metrics", ""]
     header = ["scenario", "method", "runs"] + [c[1] for c in SUMMARY_COLUMNS]
     rows = []
@@ -715,9 +812,10 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         "all four wheels. The elastic-net mirror map scales each weight's rate by the "
         "inverse of its curvature, which is large for empty weights and small for grown "
         "ones, so MD leaves the null direction and prefers the sparse explanation. Measured "
-        f"here on Scenario B without noise: RMS of n^T fa_hat is {md_b['null_direction_rms']:.3g} "
-        f"N m for MD and {gd_b['null_direction_rms']:.3g} N m for GD, against "
-        f"{md_b['true_null_direction_rms']:.3g} N m for the truth.",
+        "here on Scenario B without noise: RMS of n^T fa_hat is "
+        f"{_num(md_b['null_direction_rms'])} N m for MD and "
+        f"{_num(gd_b['null_direction_rms'])} N m for GD, against "
+        f"{_num(md_b['true_null_direction_rms'])} N m for the truth.",
         "",
         "## Figures",
         "",
@@ -742,3 +840,255 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _calibration_telemetry(system, n_samples: int, every: int, noise_std: float, seed: int):
+    """A fault-free noisy closed-loop run recorded every ``every`` steps of `DT`."""
+    from . import DT, run_scenario
+
+    horizon = (n_samples - 1) * every * DT
+    traj = run_scenario("nominal", horizon=horizon, noise_std=noise_std, seed=seed).trajectory
+    pick = slice(None, None, every)
+    return np.asarray(traj.t)[pick], np.asarray(traj.y)[pick], np.asarray(traj.u_cmd)[pick]
+
+
+def diagnose(
+    path: Path,
+    out: Path,
+    *,
+    method: str = "md",
+    thresholds: Path | None = None,
+    calibration_runs: int = 3,
+    noise_std: float = NOISE_STD,
+    trained: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Observer, decisions and report on recorded telemetry (`read_telemetry` formats).
+
+    Thresholds come from a ``mirrorfdi reproduce`` metrics.json (``thresholds``), or are
+    calibrated here on ``calibration_runs`` fault-free simulated runs with white noise of
+    ``noise_std`` recorded at the telemetry's own rate and observed the same way.
+    """
+    from ...decisions import effectiveness
+    from ...metrics import detection_metrics, estimation_metrics, markdown_table
+    from ...observers import observe_telemetry, read_telemetry
+    from ...plots import estimates_plot, event_timeline_plot
+    from . import DT, Spacecraft
+
+    say = progress or (lambda _msg: None)
+    system = Spacecraft()
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}.")
+    tel = read_telemetry(path, system)
+    step = tel.sample_step
+    every = round(step / DT)
+    if every < 1 or abs(every * DT - step) > 1e-6 * step:
+        raise ValueError(
+            f"telemetry {path} is sampled every {step:.9g} s; the case study needs a whole "
+            f"multiple of its {DT:g} s step to calibrate at the same rate."
+        )
+    names, _ = channels(system)
+    threshold_source = None
+    if thresholds is not None:
+        try:
+            saved = json.loads(Path(thresholds).read_text())["thresholds"][method]["threshold"]
+            threshold = np.array([saved[n] for n in names])
+        except (OSError, KeyError, ValueError, TypeError) as err:
+            raise ValueError(
+                f"{thresholds} has no thresholds for method {method!r} and channels {names} "
+                f"(expected a metrics.json written by mirrorfdi reproduce): {err!r}"
+            ) from err
+        threshold_source = str(thresholds)
+    out.mkdir(parents=True, exist_ok=True)
+    obs = method_observer(system, method, trained)
+    window = DECISIONS["eta_window_s"]
+
+    def observe(t, y, u):
+        run = observe_telemetry(system, obs, t, y, u).raise_if_diverged()
+        a = run.arrays()
+        a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], window=window)
+        return a, run
+
+    say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
+    r, run = observe(tel.t, tel.y, tel.u)
+    calibration = None
+    if thresholds is None:
+        cal_runs = []
+        for i in range(calibration_runs):
+            say(f"calibrating: fault-free run {i + 1} of {calibration_runs}")
+            t, y, u = _calibration_telemetry(system, len(tel.t), every, noise_std, 2000 + i)
+            cal_runs.append(observe(t, y, u)[0])
+        calibration = calibrate(cal_runs, system)
+        threshold = calibration.threshold
+        threshold_source = f"calibrated on {calibration_runs} fault-free runs, noise {noise_std:g}"
+    det = decide(r, threshold, system)
+    np.savez_compressed(
+        out / "estimates.npz",
+        **{k: r[k] for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "r", "missing")},
+    )
+    alarm_any = det.alarm.any(axis=0)
+    result = {
+        "telemetry": str(path),
+        "samples": len(tel.t),
+        "sample_step_s": step,
+        "sample_rate_hz": 1.0 / step,
+        "missing_samples": int(r["missing"].sum()),
+        "input": tel.input_kind,
+        "method": method,
+        "decisions": DECISIONS,
+        "thresholds": dict(zip(names, np.asarray(threshold).tolist())),
+        "threshold_source": threshold_source,
+        "calibration": None if calibration is None else calibration.to_json(names),
+        "events": [e.to_json() for e in det.events],
+        "isolated": [n for n, on in zip(names, alarm_any) if on],
+        "first_alarm_s": det.first_alarm_s(),
+        "metrics": None,
+    }
+    truth = tel.truth
+    figures = ["estimates.png", "events.png"]
+    estimates_plot(
+        system,
+        r,
+        truth,
+        eta_hat=r["eta_hat"],
+        scale=180 / math.pi,
+        unit="deg",
+        input_unit="N m",
+        title=f"diagnosis of {Path(path).name} ({method.upper()})",
+    ).savefig(out / "estimates.png", dpi=100)
+    if truth is not None:
+        fa_active = (truth["eta"] != 1.0) | (truth["fa"] != 0.0)
+        fs_active = truth["fs"] != 0.0
+        active = np.concatenate([fa_active, fs_active], axis=1)
+        result["metrics"] = {
+            "estimation": estimation_metrics(
+                r["t"],
+                fa=truth["fa"],
+                fa_hat=r["fa_hat"],
+                fa_active=fa_active,
+                fs=truth["fs"],
+                fs_hat=r["fs_hat"],
+                fs_active=fs_active,
+                x=truth["x"],
+                x_hat=r["x_hat"],
+                actuator_names=system.actuator_fault_names,
+                sensor_names=system.sensor_fault_names,
+                state_names=system.state_names,
+                eta=truth["eta"],
+                eta_hat=r["eta_hat"],
+                eta_lag=window,
+            ),
+            "detection": detection_metrics(
+                r["t"],
+                alarm=det.alarm,
+                active=active,
+                channels=names,
+                events=det.events,
+                grace=DECISIONS["grace_s"],
+            ),
+        }
+    else:
+        active = np.zeros_like(det.alarm)
+    event_timeline_plot(
+        r["t"], {method.upper(): det.alarm}, active, names, title=f"alarms: {Path(path).name}"
+    ).savefig(out / "events.png", dpi=100)
+    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        f"# Diagnosis of `{path}`",
+        "",
+        f"{len(tel.t)} samples every {step:g} s ({1 / step:g} Hz), "
+        f"{result['missing_samples']} missing (held); input {tel.input_kind}; "
+        f"observer {method.upper()}; thresholds {threshold_source}.",
+        "",
+        "Isolated (in alarm at some time): "
+        + (", ".join(result["isolated"]) if result["isolated"] else "no channel")
+        + ".",
+        "",
+        "## Events",
+        "",
+        markdown_table(
+            ["channel", "detected at (s)", "cleared at (s)", "size"],
+            [[e.channel, e.detected_at, e.cleared_at, e.size] for e in det.events],
+        ),
+        "size: median eta_hat for a wheel, the largest |fs_hat| (rad, signed) for a sensor.",
+        "",
+        "## Thresholds",
+        "",
+        markdown_table(names, [list(np.asarray(threshold))]),
+    ]
+    if result["metrics"] is not None:
+        d = result["metrics"]["detection"]
+        lines += [
+            "## Against the recorded truth",
+            "",
+            f"{d['detected']} of {d['faults']} fault windows detected, {d['missed']} missed, "
+            f"{d['false_alarms']} false alarms.",
+            "",
+        ]
+    lines += [f"![{f}]({f})" for f in figures] + [""]
+    (out / "report.md").write_text("\n".join(lines))
+    return result
+
+
+def _target_notes(metrics) -> list[str]:
+    """Where each missed target is missed, on the run without noise."""
+    v = metrics["target_values_per_run"]["B-md"]
+    notes = []
+    for row in metrics["targets"]:
+        if row["clean_met"]:
+            continue
+        key = row["target"]
+        if key == "healthy_wheel_alarms":
+            times = "; ".join(_after_event(x) for x in v["healthy_wheel_alarms_at_s"])
+            notes.append(f"- {row['what']}: raised at {times}.")
+        elif key + "_at_s" in v:
+            at = _after_event(v[key + "_at_s"])
+            notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}.")
+        else:
+            notes.append(f"- {row['what']}: {_num(v[key])} against {row['rule']} {row['limit']:g}.")
+    if not notes:
+        return []
+    head = "Where the targets are missed (Scenario B, MD, no noise):"
+    if "yaw_peak_after_5s_at_s" in v:
+        tail = (
+            "The healthy yaw sensor estimate stays within "
+            f"{_num(v['yaw_peak_after_20s'], 1e3, '.2g')} mrad after 20 s: its peak is the "
+            "observer's initial yaw error, absorbed as a yaw "
+            '"bias" and leaking away at sigma_s; a constant yaw-sensor bias and a yaw '
+            "offset give the same outputs (docs/geometry.md), so only the leak removes it."
+        )
+        return [head, "", *notes, "", tail, ""]
+    return [head, "", *notes, ""]
+
+
+def _claim_notes(metrics) -> list[str]:
+    notes = []
+    for c in metrics["claims"]:
+        if c["holds"]:
+            continue
+        v, where = c["values"], f"Scenario {c['scenario']} ({c['condition']})"
+        if c["claim"].startswith("similar"):
+            side = "lower" if v["ratio"] < 1 else "higher"
+            notes.append(
+                f"- {where}: MD's attitude error is {_num(v['ratio'], 1, '.2f')} times GD's, "
+                f"{side} than the band that would count as similar."
+            )
+        elif c["claim"].startswith("MD estimates"):
+            bad = [
+                name
+                for name, (a, b) in {
+                    "actuator-fault RMSE": (v["md_rmse"], v["gd_rmse"]),
+                    "eta error": (v["md_eta_error"], v["gd_eta_error"]),
+                }.items()
+                if not a < b
+            ]
+            notes.append(f"- {where}: MD is not below GD on {' and '.join(bad)}.")
+        else:
+            notes.append(
+                f"- {where}: MD's peak {_num(v['md'], 1e3, '.2f')} mrad is at t = "
+                f"{_num(v['md_peak_at_s'], 1, '.2f')} s, the observer's initial yaw error "
+                "(see above); "
+                f"after 20 s MD stays within {_num(v['md_after_20s'], 1e3, '.2f')} mrad while GD "
+                f"reaches {_num(v['gd_after_20s'], 1e3, '.2f')} mrad."
+            )
+    return (["Why a claim does not hold:", "", *notes, ""]) if notes else []

@@ -1,0 +1,162 @@
+"""Recorded telemetry from a file, checked before any observer runs.
+
+Three formats, one set of names (those of the system, spaces as underscores):
+
+- ``.npz``: arrays ``t`` (N,), ``y`` (N, p) and ``u_cmd`` (N, m) (or ``u_applied``, used
+  only when no command was recorded), as `mirrorfdi simulate` writes them; optional truth
+  ``x``, ``eta``, ``fa``, ``fs``.
+- ``.csv`` (header row) and ``.parquet``: a column ``t``, one column per output named
+  after ``system.output_names`` and one per input named ``u_`` + ``system.input_names``.
+  For the spacecraft: ``t`` (s), ``roll``, ``pitch``, ``yaw`` (rad), ``roll_rate``,
+  ``pitch_rate``, ``yaw_rate`` (rad/s), ``u_wheel_1`` .. ``u_wheel_4`` (commanded torque,
+  N m). Other columns are ignored.
+
+Empty cells / NaN mark missing samples; gaps longer than ``max_gap`` seconds cannot be
+bridged by holding the last sample and are refused, as are non-increasing timestamps and
+an irregular sample rate.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .._core.errors import ShapeError
+from ..systems import AbstractControlAffineSystem
+
+
+def column_name(name: str) -> str:
+    return name.replace(" ", "_")
+
+
+def telemetry_columns(system: AbstractControlAffineSystem) -> tuple[list[str], list[str]]:
+    """The output and input column names a CSV or Parquet file must have."""
+    outputs = [column_name(n) for n in system.output_names]
+    inputs = ["u_" + column_name(n) for n in system.input_names]
+    return outputs, inputs
+
+
+@dataclasses.dataclass(frozen=True)
+class Telemetry:
+    """Telemetry at a fixed rate: ``t`` (N,), ``y`` (N, p), ``u`` (N, m); ``input_kind`` is
+    ``"u_cmd"`` or ``"u_applied"``; ``truth`` holds x, eta, fa, fs when the file has them."""
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    input_kind: str
+    truth: dict | None
+    path: Path
+
+    @property
+    def sample_step(self) -> float:
+        return float((self.t[-1] - self.t[0]) / (len(self.t) - 1))
+
+    @property
+    def missing(self) -> np.ndarray:
+        return ~(np.isfinite(self.y).all(1) & np.isfinite(self.u).all(1))
+
+
+def _read_npz(path, system):
+    try:
+        data = np.load(path)
+    except (OSError, ValueError) as err:
+        raise ValueError(f"cannot read telemetry {path} as .npz: {err}") from err
+    with data:
+        keys = set(data.files)
+        missing = {"t", "y"} - keys
+        if missing or not keys & {"u_cmd", "u_applied"}:
+            raise ValueError(
+                f"telemetry {path} must hold arrays t, y and u_cmd (or u_applied); it holds "
+                f"{sorted(keys)}."
+            )
+        kind = "u_cmd" if "u_cmd" in keys else "u_applied"
+        arrays = {k: np.asarray(data[k], dtype=float) for k in keys}
+    truth = None
+    if {"x", "eta", "fa", "fs"} <= keys:
+        truth = {k: arrays[k] for k in ("x", "eta", "fa", "fs")}
+        bad = [k for k, v in truth.items() if v.shape[:1] != arrays["t"].shape]
+        if bad:
+            raise ValueError(
+                f"telemetry {path}: the truth arrays {bad} do not have one row per sample of t "
+                f"({arrays['t'].shape[0]})."
+            )
+    return arrays["t"], arrays["y"], arrays[kind], kind, truth
+
+
+def _read_table(path, system):
+    import pyarrow.csv
+    import pyarrow.parquet
+
+    try:
+        if path.suffix.lower() == ".csv":
+            table = pyarrow.csv.read_csv(path)
+        else:
+            table = pyarrow.parquet.read_table(path)
+    except Exception as err:  # pyarrow raises its own error types per format
+        raise ValueError(f"cannot read telemetry {path}: {err}") from err
+    outputs, inputs = telemetry_columns(system)
+    found = set(table.column_names)
+    absent = [c for c in ["t", *outputs, *inputs] if c not in found]
+    if absent:
+        raise ValueError(
+            f"telemetry {path} lacks the columns {absent}; expected t (s), the outputs "
+            f"{outputs} and the commanded inputs {inputs}; it has {table.column_names}."
+        )
+
+    def col(name):
+        try:
+            return table.column(name).to_numpy(zero_copy_only=False).astype(float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"telemetry {path}: column {name!r} is not numeric ({err}).") from err
+
+    y = np.stack([col(c) for c in outputs], axis=1)
+    u = np.stack([col(c) for c in inputs], axis=1)
+    return col("t"), y, u, "u_cmd", None
+
+
+def read_telemetry(
+    path: Path | str, system: AbstractControlAffineSystem, *, max_gap: float = 1.0
+) -> Telemetry:
+    """Read and check telemetry (``.npz``, ``.csv`` or ``.parquet``) for ``system``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"telemetry file {path} does not exist.")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        t, y, u, kind, truth = _read_npz(path, system)
+    elif suffix in (".csv", ".parquet"):
+        t, y, u, kind, truth = _read_table(path, system)
+    else:
+        raise ValueError(f"telemetry {path}: expected a .npz, .csv or .parquet file.")
+    if t.ndim != 1 or len(t) < 2:
+        raise ShapeError(f"telemetry {path}: t must have shape (N,) with N >= 2, got {t.shape}.")
+    for name, a, width in (("y", y, system.n_outputs), ("u", u, system.n_inputs)):
+        if a.shape != (len(t), width):
+            raise ShapeError(
+                f"telemetry {path}: {name} must have shape ({len(t)}, {width}), got {a.shape}."
+            )
+    if not np.isfinite(t).all():
+        k = int(np.argmin(np.isfinite(t)))
+        raise ValueError(f"telemetry {path}: time must be finite, t[{k}] = {t[k]}.")
+    steps = np.diff(t)
+    if (steps <= 0).any():
+        k = int(np.argmax(steps <= 0))
+        raise ValueError(
+            f"telemetry {path}: time must increase, but t[{k + 1}] = {t[k + 1]:.9g} s follows "
+            f"t[{k}] = {t[k]:.9g} s."
+        )
+    tel = Telemetry(t=t, y=y, u=u, input_kind=kind, truth=truth, path=path)
+    missing = tel.missing
+    if missing[0]:
+        raise ValueError(f"telemetry {path}: the first row has NaN in y or u: nothing to hold.")
+    edges = np.diff(np.concatenate([[0], missing.astype(int), [0]]))
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        gap = t[min(b, len(t) - 1)] - t[a - 1]
+        if gap > max_gap:
+            raise ValueError(
+                f"telemetry {path}: {b - a} missing rows from t = {t[a]:.6g} s span "
+                f"{gap:.6g} s, longer than the {max_gap:g} s that holding the last sample "
+                "can bridge."
+            )
+    return tel

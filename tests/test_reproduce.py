@@ -1,0 +1,186 @@
+"""Telemetry files, the diagnosis of recorded data, and the reproduction's bookkeeping."""
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv
+import pyarrow.parquet
+import pytest
+from typer.testing import CliRunner
+
+from mirrorfdi.casestudies import spacecraft as sc
+from mirrorfdi.casestudies.spacecraft import _reproduce as rep
+from mirrorfdi.cli._app import app
+from mirrorfdi.observers import ESTIMATE_ARRAYS, read_telemetry, telemetry_columns
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """Scenario B with noise over 20 s, recorded at 1 kHz (npz) and every 10 ms (CSV)."""
+    folder = tmp_path_factory.mktemp("telemetry")
+    traj = sc.run_scenario("B", horizon=20.0, noise_std=1e-4, seed=3).trajectory
+    arrays = traj.arrays()
+    np.savez(folder / "b.npz", **arrays)
+    system = sc.Spacecraft()
+    outputs, inputs = telemetry_columns(system)
+    pick = slice(None, None, 10)
+    columns = {"t": arrays["t"][pick]}
+    columns |= {c: arrays["y"][pick, i] for i, c in enumerate(outputs)}
+    columns |= {c: arrays["u_cmd"][pick, i] for i, c in enumerate(inputs)}
+    columns["note"] = np.zeros(len(columns["t"]))  # extra columns are ignored
+    table = pa.table(columns)
+    pyarrow.csv.write_csv(table, folder / "b.csv")
+    pyarrow.parquet.write_table(table, folder / "b.parquet")
+    return folder, arrays, columns
+
+
+def test_the_three_formats_read_the_same_samples(recorded):
+    folder, arrays, columns = recorded
+    system = sc.Spacecraft()
+    npz = read_telemetry(folder / "b.npz", system)
+    np.testing.assert_array_equal(npz.y, arrays["y"])
+    assert npz.input_kind == "u_cmd" and npz.truth is not None
+    csv = read_telemetry(folder / "b.csv", system)
+    parquet = read_telemetry(folder / "b.parquet", system)
+    # CSV holds decimal text: pyarrow writes shortest round-trip digits, so equality holds
+    for tel in (csv, parquet):
+        np.testing.assert_array_equal(tel.t, columns["t"])
+        np.testing.assert_array_equal(tel.y, arrays["y"][::10])
+        np.testing.assert_array_equal(tel.u, arrays["u_cmd"][::10])
+        assert tel.sample_step == pytest.approx(0.01, rel=1e-12)
+
+
+def _write(folder, name, columns):
+    pyarrow.csv.write_csv(pa.table(columns), folder / name)
+    return folder / name
+
+
+def test_bad_telemetry_is_refused_naming_what_is_wrong(recorded, tmp_path):
+    _, _, columns = recorded
+    system = sc.Spacecraft()
+    no_yaw = {k: v for k, v in columns.items() if k != "yaw"}
+    with pytest.raises(ValueError, match=r"lacks the columns \['yaw'\]"):
+        read_telemetry(_write(tmp_path, "a.csv", no_yaw), system)
+    back = dict(columns, t=columns["t"].copy())
+    back["t"][50] = back["t"][48]
+    with pytest.raises(ValueError, match=r"time must increase, but t\[50\]"):
+        read_telemetry(_write(tmp_path, "b.csv", back), system)
+    gap = dict(columns, roll=columns["roll"].copy())
+    gap["roll"][100:250] = np.nan  # 1.5 s
+    with pytest.raises(ValueError, match="150 missing rows from t = 1 s span 1.51 s"):
+        read_telemetry(_write(tmp_path, "c.csv", gap), system)
+    short = dict(columns, roll=columns["roll"].copy())
+    short["roll"][100:120] = np.nan
+    tel = read_telemetry(_write(tmp_path, "d.csv", short), system)
+    assert tel.missing.sum() == 20 and tel.missing[100:120].all()
+    with pytest.raises(ValueError, match="expected a .npz, .csv or .parquet"):
+        (tmp_path / "e.txt").write_text("t\n0\n")
+        read_telemetry(tmp_path / "e.txt", system)
+    with pytest.raises(ValueError, match="does not exist"):
+        read_telemetry(tmp_path / "none.csv", system)
+
+
+def test_diagnose_finds_the_first_faults_of_scenario_b_in_a_csv(recorded, tmp_path):
+    folder, _, _ = recorded
+    out = tmp_path / "diag"
+    result = runner.invoke(
+        app,
+        ["diagnose", str(folder / "b.csv"), "--out", str(out), "--calibration-runs", "1"],
+    )
+    assert result.exit_code == 0, result.output
+    diag = json.loads((out / "diagnosis.json").read_text())
+    assert diag["sample_rate_hz"] == pytest.approx(100.0)
+    # by 20 s wheel 3 (from 10 s), the roll sensor (from 15 s) and the pitch sensor (from
+    # 20 s, one sample) are faulty: the first two must be found, and nothing before 10 s
+    assert {"wheel 3", "roll"} <= set(diag["isolated"])
+    assert diag["first_alarm_s"] >= 10.0
+    first = {e["channel"]: e["detected_at"] for e in reversed(diag["events"])}
+    assert 10.0 < first["wheel 3"] < 13.0 and 15.0 < first["roll"] < 18.0
+    assert {"report.md", "estimates.npz", "estimates.png", "events.png"} <= {
+        p.name for p in out.iterdir()
+    }
+    # thresholds from a reproduce metrics.json give the same decisions as the same numbers
+    saved = tmp_path / "metrics.json"
+    saved.write_text(json.dumps({"thresholds": {"md": {"threshold": diag["thresholds"]}}}))
+    again = runner.invoke(
+        app,
+        [
+            "diagnose",
+            str(folder / "b.csv"),
+            "--out",
+            str(tmp_path / "d2"),
+            "--thresholds",
+            str(saved),
+        ],
+    )
+    assert again.exit_code == 0, again.output
+    diag2 = json.loads((tmp_path / "d2" / "diagnosis.json").read_text())
+    assert diag2["events"] == diag["events"]
+    bad = runner.invoke(
+        app,
+        [
+            "diagnose",
+            str(folder / "b.csv"),
+            "--out",
+            str(tmp_path / "d3"),
+            "--thresholds",
+            str(saved),
+            "--method",
+            "gd",
+        ],
+    )
+    assert bad.exit_code != 0 and "no thresholds for method 'gd'" in str(bad.exception)
+
+
+def test_targets_take_the_median_over_seeds_and_compare_with_the_limit():
+    clean = {k: 0.0 for k, *_ in rep.TARGET_RULES}
+    noisy = [dict(clean, eta_w2_max_error_from_5s=v) for v in (0.01, 0.2, 0.04)]
+    rows = {r["target"]: r for r in rep.check_targets(clean, noisy)}
+    w2 = rows["eta_w2_max_error_from_5s"]
+    assert w2["noise_median"] == 0.04 and w2["noise_met"] and w2["clean_met"]
+    # strict rules fail at the limit, and a missing value never meets a target
+    assert rows["actuator_rmse_md_over_gd"]["clean_met"]
+    assert rep._met(0.0, "lt", 1.0) and not rep._met(1.0, "lt", 1.0)
+    assert not rep._met(None, "le", 1.0)
+
+
+def test_reproduce_writes_every_run_and_the_report(tmp_path):
+    out = tmp_path / "demo"
+    result = runner.invoke(
+        app,
+        ["reproduce", "--out", str(out), "--horizon", "12", "--seeds", "1", "--methods", "md,gd"],
+    )
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    labels = {
+        "nominal-md-noise-1000",
+        "nominal-gd-noise-1000",
+        "A-md",
+        "A-md-noise-0",
+        "B-md",
+        "B-md-noise-0",
+        "A-gd",
+        "A-gd-noise-0",
+        "B-gd",
+        "B-gd-noise-0",
+    }
+    assert set(metrics["runs"]) == labels
+    for label in labels:
+        est = np.load(out / "runs" / label / "estimates.npz")
+        truth = np.load(out / "runs" / label / "truth.npz")
+        assert set(ESTIMATE_ARRAYS) | {"eta_hat"} <= set(est.files)
+        assert {"eta", "fa", "fs"} <= set(truth.files)
+        assert est["fa_hat"].shape == truth["fa"].shape == (1201, 4)
+    # recompute one figure's numbers from the raw files: the healthy-wheel leakage of B-md
+    est, truth = (np.load(out / "runs" / "B-md" / f) for f in ("estimates.npz", "truth.npz"))
+    healthy = ~truth["fa_active"]
+    leak = np.sqrt(np.mean(est["fa_hat"][healthy] ** 2))
+    assert metrics["summary"]["B-md-clean"]["healthy_wheel_leakage_rms"] == pytest.approx(leak)
+    assert [t["target"] for t in metrics["targets"]] == [r[0] for r in rep.TARGET_RULES]
+    report = (out / "report.md").read_text()
+    for figure in metrics["figures"]:
+        assert (out / figure).is_file() and f"({figure})" in report
+    assert "Why GD spreads" in report and "| claim |" in report
