@@ -17,6 +17,7 @@ ORDER = [
     "decisions",
     "metrics",
     "plots",
+    "campaign",
     "casestudies",
     "cli",
 ]

@@ -570,6 +570,65 @@ def diagnose(
     )
 
 
+@app.command()
+def campaign(
+    out: Path = typer.Option(..., help="Campaign folder (resumed when it holds one)."),
+    runs: int = typer.Option(..., help="Random fault runs."),
+    methods: str = typer.Option(
+        "md,gd,ukf", help="Comma-separated methods among md, gd, ekf, ukf."
+    ),
+    calibration_runs: int = typer.Option(8, help="Fault-free runs that calibrate the thresholds."),
+    chunk: int = typer.Option(4, help="Runs per chunk file (the unit that a stop can lose)."),
+    horizon: float = typer.Option(60.0, help="Simulated time per run (s)."),
+    seed: int = typer.Option(0, help="Campaign seed: scenarios, noise and mismatch per run."),
+    noise: float = typer.Option(1e-4, help="Measurement-noise std (rad, rad/s)."),
+    mismatch: bool = typer.Option(
+        True, help="Plant differs from the models: inertia, axes, wheel momentum."
+    ),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+) -> None:
+    """Monte-Carlo campaign on the spacecraft, in resumable chunks (Parquet), with a summary."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..casestudies import spacecraft
+
+    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} runs"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        tasks = {}
+
+        def progress(kind, done, total):
+            if kind not in tasks:
+                tasks[kind] = bar.add_task(f"{kind} runs", total=total)
+            bar.update(tasks[kind], completed=done)
+
+        summary = spacecraft.campaign(
+            out,
+            runs=runs,
+            methods=chosen,
+            calibration_runs=calibration_runs,
+            chunk=chunk,
+            horizon=horizon,
+            seed=seed,
+            noise_std=noise,
+            mismatch=mismatch,
+            trained=trained,
+            progress=progress,
+        )
+    console.print((out / "summary.md").read_text())
+    console.print(
+        f"[green]wrote[/] {out}/summary.md, summary.json, distributions.png, chunks/ "
+        f"({summary['wall_s_this_session']:.0f} s this session)"
+    )
+
+
 def run() -> None:
     """Run the app; report the library's own errors as one clear line, exit status 1."""
     try:

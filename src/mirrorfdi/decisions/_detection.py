@@ -211,17 +211,47 @@ def calibrate_thresholds(
         raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}.")
     if not margin >= 1.0:
         raise ValueError(f"margin must be >= 1, got {margin!r}.")
-    t, _ = _check(t, statistics[0])
-    n = _dwell_samples(t, dwell, "dwell")
+    peaks = np.asarray([dwell_peaks(t, s, dwell=dwell, arm_after=arm_after) for s in statistics])
+    return thresholds_from_peaks(
+        peaks,
+        false_alarm_rate=false_alarm_rate,
+        margin=margin,
+        floor=floor,
+        dwell=dwell,
+        arm_after=arm_after,
+    )
+
+
+def dwell_peaks(
+    t: Float[np.ndarray, " N"], statistic: Float[np.ndarray, "N c"], *, dwell: float, arm_after=0.0
+) -> Float[np.ndarray, " c"]:
+    """The largest value each channel's statistic holds for ``dwell`` seconds once armed: the
+    lowest threshold that this run would not have crossed."""
+    t, statistic = _check(t, statistic)
     armed = t >= arm_after
     if not armed.any():
         raise ValueError(f"arm_after = {arm_after} s is past the end of the runs ({t[-1]} s).")
-    peaks = []
-    for s in statistics:
-        _check(t, s)
-        m = trailing_minimum(np.where(armed[:, None], s, 0.0), n)
-        peaks.append(m.max(axis=0))
-    peaks = np.asarray(peaks)
+    n = _dwell_samples(t, dwell, "dwell")
+    return trailing_minimum(np.where(armed[:, None], statistic, 0.0), n).max(axis=0)
+
+
+def thresholds_from_peaks(
+    peaks: Float[np.ndarray, "R c"],
+    *,
+    false_alarm_rate: float,
+    margin: float,
+    floor: Float[np.ndarray, " c"] | float = 0.0,
+    dwell: float,
+    arm_after: float,
+) -> Calibration:
+    """`Calibration` from the `dwell_peaks` of R fault-free runs (R, c)."""
+    peaks = np.asarray(peaks, dtype=float)
+    if peaks.ndim != 2 or peaks.shape[0] < 1:
+        raise ShapeError(f"expected peaks of shape (runs, c), got {peaks.shape}.")
+    if not 0.0 < false_alarm_rate < 1.0:
+        raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}.")
+    if not margin >= 1.0:
+        raise ValueError(f"margin must be >= 1, got {margin!r}.")
     q = np.quantile(peaks, 1.0 - false_alarm_rate, axis=0, method="higher")
     floor = np.broadcast_to(np.asarray(floor, dtype=float), q.shape).copy()
     return Calibration(

@@ -15,6 +15,7 @@ from ._kalman import sigma_points as sigma_points
 from ._lyapunov import LyapunovMonitor as LyapunovMonitor
 from ._lyapunov import fit_envelope as fit_envelope
 from ._lyapunov import lyapunov_monitor as lyapunov_monitor
+from ._mismatch import WithModel as WithModel
 from ._runs import ESTIMATE_ARRAYS as ESTIMATE_ARRAYS
 from ._runs import ObserverRun as ObserverRun
 from ._runs import from_trajectory as from_trajectory

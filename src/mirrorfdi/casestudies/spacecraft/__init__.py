@@ -636,5 +636,6 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
     return json.loads((out / "metadata.json").read_text())
 
 
+from ._campaign import campaign as campaign  # noqa: E402
 from ._reproduce import diagnose as diagnose  # noqa: E402
 from ._reproduce import reproduce as reproduce  # noqa: E402

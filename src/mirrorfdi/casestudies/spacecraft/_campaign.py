@@ -1,0 +1,342 @@
+r"""Monte-Carlo campaign on the spacecraft: random faults, noise and model mismatch.
+
+Each run draws, from the campaign seed and its run id only, a fault scenario from the
+foundation sampler (`fault_distribution`: losses of effectiveness as steps, ramps or
+intermittent, torque biases, sensor biases, drifts and sinusoids, several at once), the
+measurement noise, and with ``mismatch`` a plant that differs from every observer's model:
+inertia off by up to 10 % per axis, each wheel axis tilted by up to 1 deg in a random
+direction, and the wheels' angular momentum present (n = 10) where the models have none.
+The controller allocates with the nominal axes, as it would on board. Every method observes
+the same run. Fault-free calibration runs come first; each method's thresholds follow from
+their stored peaks (`thresholds_from_peaks`), so a resumed campaign decides exactly as an
+uninterrupted one.
+"""
+
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..._core.errors import DivergenceError
+from ._reproduce import DECISIONS, METHODS, NOISE_STD, SAVE_EVERY, channels, method_observer
+
+#: Metrics of a fault run, with their label and display scale, in summary order.
+RUN_METRICS = [
+    ("fa_rmse", "actuator fault RMSE (mN m)", 1e3),
+    ("fs_rmse", "sensor fault RMSE (mrad)", 1e3),
+    ("eta_error", "mean |eta_hat - eta| under loss", 1.0),
+    ("eta_time_to_band_s", "time to the 0.05 eta band (s)", 1.0),
+    ("leak_rms", "healthy-wheel leakage RMS (mN m)", 1e3),
+    ("leak_peak", "healthy-wheel leakage peak (mN m)", 1e3),
+    ("detection_delay_s", "largest detection delay (s)", 1.0),
+    ("false_alarms", "false alarms per run", 1.0),
+    ("missed", "missed fault windows per run", 1.0),
+]
+
+
+def mismatched_plant(key, mismatch: bool):
+    """The simulated spacecraft of one run, and what was drawn."""
+    from . import INERTIA_DIAG, Spacecraft, wheel_axes
+
+    if not mismatch:
+        return Spacecraft(), {"inertia_scale": [1.0, 1.0, 1.0], "axis_tilt_deg": [0.0] * 4}
+    k_inertia, k_dir, k_angle = jax.random.split(key, 3)
+    scale = jax.random.uniform(k_inertia, (3,), minval=0.9, maxval=1.1)
+    axes = wheel_axes()
+    v = jax.random.normal(k_dir, (3, 4))
+    v = v - axes * jnp.sum(v * axes, axis=0, keepdims=True)  # perpendicular to each axis
+    v = v / jnp.linalg.norm(v, axis=0, keepdims=True)
+    tilt = jax.random.uniform(k_angle, (4,), minval=0.0, maxval=math.radians(1.0))
+    tilted = jnp.cos(tilt)[None, :] * axes + jnp.sin(tilt)[None, :] * v
+    plant = Spacecraft(
+        inertia=jnp.diag(jnp.asarray(INERTIA_DIAG) * scale), axes=tilted, wheel_momentum=True
+    )
+    return plant, {
+        "inertia_scale": np.asarray(scale).tolist(),
+        "axis_tilt_deg": np.degrees(np.asarray(tilt)).tolist(),
+    }
+
+
+def _scenario(key, kind: str, horizon: float):
+    from ...systems import FaultScenario, sample_scenario
+    from . import fault_distribution
+
+    if kind == "calibration":
+        return FaultScenario.healthy(4, 3)
+    return sample_scenario(key, 4, 3, horizon, fault_distribution())
+
+
+#: Every row has every column (None where it does not apply), so that chunks share a schema.
+COLUMNS = (
+    ["run", "kind", "method", "diverged", "error", "inertia_scale", "axis_tilt_deg", "wall_s"]
+    + ["n_loss", "n_actuator_faults", "n_sensor_faults", "faults", "detected", "eta_band_never"]
+    + [k for k, _, _ in RUN_METRICS]
+)
+
+
+class CampaignRunner:
+    """Simulates the runs of one campaign; observers are built and compiled once."""
+
+    def __init__(self, settings: dict, trained: Path | None = None):
+        from . import AttitudePD, Spacecraft
+
+        self.settings = settings
+        self.model = Spacecraft()  # every observer's model
+        self.controller = AttitudePD(self.model)
+        self.observers = {m: method_observer(self.model, m, trained) for m in settings["methods"]}
+
+    def rows(self, run_id: int, kind: str, thresholds: dict | None = None) -> list[dict]:
+        """One row per method for run ``run_id`` of ``kind`` ("calibration" or "fault")."""
+        from ...decisions import dwell_peaks, effectiveness
+        from ...observers import WithModel, from_trajectory
+        from ...simulation import simulate
+        from . import initial_state, measurement_noise
+
+        s = self.settings
+        key = jax.random.fold_in(jax.random.key(s["seed"]), (kind == "fault") * 10**6 + run_id)
+        k_scenario, k_plant, k_noise = jax.random.split(key, 3)
+        horizon, dt = s["horizon_s"], s["dt_s"]
+        scenario = _scenario(k_scenario, kind, horizon)
+        plant, drawn = mismatched_plant(k_plant, s["mismatch"])
+        noise = measurement_noise(s["noise_std"], s["noise_std"], system=plant)
+        names, _ = channels(self.model)
+        base = dict.fromkeys(COLUMNS + [f"peak {n}" for n in names])
+        base.update(run=run_id, kind=kind, **{k: str(v) for k, v in drawn.items()})
+        out = []
+        for method, observer in self.observers.items():
+            row = dict(base, method=method, diverged=False)
+            start = time.perf_counter()
+            obs = WithModel(observer=observer, model=self.model)
+            traj = simulate(
+                plant,
+                self.controller,
+                scenario,
+                initial_state(plant, self.controller.reference),
+                dt=dt,
+                n_steps=round(horizon / dt),
+                noise=noise,
+                key=k_noise,
+                observer=obs,
+                save_every=SAVE_EVERY,
+            )
+            try:
+                traj.raise_if_diverged()
+                run = from_trajectory(self.model, obs, traj).raise_if_diverged()
+            except DivergenceError as err:
+                out.append(dict(row, diverged=True, error=str(err)))
+                continue
+            a = run.arrays()
+            eta_hat = effectiveness(
+                a["t"], np.asarray(run.u), a["fa_hat"], window=DECISIONS["eta_window_s"]
+            )
+            truth = {k: np.asarray(getattr(traj, k)) for k in ("eta", "fa", "fs")}
+            stat = np.concatenate([np.abs(1 - eta_hat), np.abs(a["fs_hat"])], axis=1)
+            if not np.isfinite(stat).all():
+                out.append(dict(row, diverged=True, error="non-finite estimates"))
+                continue
+            if kind == "calibration":
+                peaks = dwell_peaks(
+                    a["t"], stat, dwell=DECISIONS["dwell_s"], arm_after=DECISIONS["arm_after_s"]
+                )
+                row.update({f"peak {n}": float(p) for n, p in zip(names, peaks)})
+            else:
+                row.update(
+                    _fault_metrics(a, eta_hat, truth, stat, thresholds[method], scenario, names)
+                )
+            row["wall_s"] = time.perf_counter() - start
+            out.append(row)
+        return out
+
+
+def _fault_metrics(a, eta_hat, truth, stat, threshold, scenario, names) -> dict:
+    from ...decisions import detect
+    from ...metrics import detection_metrics
+
+    t = a["t"]
+    fa_active = np.asarray(jax.vmap(scenario.actuator_active)(jnp.asarray(t)))
+    fs_active = np.asarray(jax.vmap(scenario.sensor_active)(jnp.asarray(t)))
+    loss = truth["eta"] != 1.0
+    after = t >= DECISIONS["arm_after_s"]
+    healthy = ~fa_active & after[:, None]
+    det = detect(
+        t,
+        stat,
+        threshold,
+        dwell=DECISIONS["dwell_s"],
+        clear_after=DECISIONS["clear_after_s"],
+        arm_after=DECISIONS["arm_after_s"],
+        channels=names,
+        kinds=("actuator",) * 4 + ("sensor",) * 3,
+        estimate=np.concatenate([eta_hat, a["fs_hat"]], axis=1),
+    )
+    active = np.concatenate([fa_active, fs_active], axis=1)
+    dm = detection_metrics(
+        t,
+        alarm=det.alarm,
+        active=active,
+        channels=names,
+        events=det.events,
+        grace=DECISIONS["grace_s"],
+    )
+    delays = [m["max_delay_s"] for m in dm["channels"].values() if m["detected"]]
+    band = []  # per wheel with a loss: seconds from its onset until eta_hat stays in band
+    for i in range(loss.shape[1]):
+        on = loss[:, i]
+        if on.any():
+            t_on = t[on]
+            outside = np.flatnonzero(np.abs(eta_hat[on, i] - truth["eta"][on, i]) > 0.05)
+            if not outside.size:
+                band.append(0.0)
+            elif outside[-1] == len(t_on) - 1:
+                band.append(math.inf)  # still outside at the last faulty sample: never
+            else:
+                band.append(float(t_on[outside[-1] + 1] - t_on[0]))
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x)))) if np.size(x) else None
+
+    return {
+        "n_loss": int(loss.any(axis=0).sum()),
+        "n_actuator_faults": int(fa_active.any(axis=0).sum()),
+        "n_sensor_faults": int(fs_active.any(axis=0).sum()),
+        "fa_rmse": rms(a["fa_hat"] - truth["fa"]),
+        "fs_rmse": rms(a["fs_hat"] - truth["fs"]),
+        "eta_error": float(np.abs(eta_hat - truth["eta"])[loss].mean()) if loss.any() else None,
+        # None when no wheel lost effectiveness, or when one never entered the band
+        "eta_time_to_band_s": max(band) if band and max(band) < math.inf else None,
+        "eta_band_never": sum(b == math.inf for b in band),
+        "leak_rms": rms(a["fa_hat"][healthy]),
+        "leak_peak": float(np.abs(a["fa_hat"][healthy]).max()) if healthy.any() else None,
+        "detection_delay_s": max(delays) if delays else None,
+        "faults": dm["faults"],
+        "detected": dm["detected"],
+        "missed": dm["missed"],
+        "false_alarms": dm["false_alarms"],
+    }
+
+
+def campaign(
+    out: Path,
+    *,
+    runs: int,
+    methods=("md", "gd", "ukf"),
+    calibration_runs: int = 8,
+    chunk: int = 4,
+    horizon: float = 60.0,
+    seed: int = 0,
+    noise_std: float = NOISE_STD,
+    mismatch: bool = True,
+    trained: Path | None = None,
+    progress=None,
+) -> dict:
+    """Run (or resume) a campaign into ``out``; return its summary (also in summary.json)."""
+    import json
+
+    from ...campaign import CampaignStore, distribution_plot, run_chunks, summarise
+    from ...decisions import thresholds_from_peaks
+    from ...metrics import markdown_table
+
+    methods = tuple(methods)
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise ValueError(f"unknown methods {bad}: expected some of {', '.join(METHODS)}.")
+    if runs < 1 or calibration_runs < 1:
+        raise ValueError(
+            f"runs and calibration runs must be >= 1, got {runs} and {calibration_runs}."
+        )
+    settings = {
+        "methods": list(methods),
+        "runs": runs,
+        "calibration_runs": calibration_runs,
+        "chunk": chunk,
+        "horizon_s": horizon,
+        "dt_s": 1e-3,
+        "seed": seed,
+        "noise_std": noise_std,
+        "mismatch": mismatch,
+        "trained": str(trained) if trained else "shipped",
+        "decisions": DECISIONS,
+    }
+    store = CampaignStore(out, settings)
+    start = time.perf_counter()
+    runner = CampaignRunner(settings, trained)
+    names, _ = channels(runner.model)
+    say = progress or (lambda *_: None)
+
+    def calibration_chunk(ids):
+        for i in ids:
+            say("calibration", i, calibration_runs)
+            yield from runner.rows(i, "calibration")
+
+    run_chunks(store, "calibration", list(range(calibration_runs)), chunk, calibration_chunk)
+    cal_rows = store.rows("calibration")
+    thresholds = {}
+    for m in methods:
+        peaks = [
+            [r[f"peak {n}"] for n in names]
+            for r in cal_rows
+            if r["method"] == m and not r["diverged"]
+        ]
+        if not peaks:
+            raise DivergenceError(f"every calibration run of {m} diverged: no thresholds.")
+        floor = [DECISIONS["actuator_floor"]] * 4 + [0.0] * 3
+        thresholds[m] = thresholds_from_peaks(
+            np.asarray(peaks),
+            false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
+            margin=DECISIONS["margin"],
+            floor=floor,
+            dwell=DECISIONS["dwell_s"],
+            arm_after=DECISIONS["arm_after_s"],
+        )
+
+    def fault_chunk(ids):
+        for i in ids:
+            say("fault", i, runs)
+            yield from runner.rows(i, "fault", {m: c.threshold for m, c in thresholds.items()})
+
+    run_chunks(store, "fault", list(range(runs)), chunk, fault_chunk)
+    rows = store.rows("fault")
+    keys = [k for k, _, _ in RUN_METRICS]
+    summary = {
+        "settings": settings,
+        "thresholds": {m: c.to_json(names) for m, c in thresholds.items()},
+        "runs": runs,
+        "divergences": {m: sum(r["method"] == m and r["diverged"] for r in rows) for m in methods},
+        "metrics": summarise([r for r in rows if not r["diverged"]], keys),
+        "wall_s_this_session": time.perf_counter() - start,
+    }
+    header = ["method", "metric", "n", "median", "p10", "p90", "max"]
+    table = []
+    for m in methods:
+        for key, label, scale in RUN_METRICS:
+            v = summary["metrics"].get(m, {}).get(key)
+            if v is None:
+                continue
+            table.append(
+                [m.upper(), label, v["n"]]
+                + [None if v[q] is None else v[q] * scale for q in ("median", "p10", "p90", "max")]
+            )
+    text = [
+        f"# Campaign: {runs} runs, methods {', '.join(m.upper() for m in methods)}",
+        "",
+        f"Seed {seed}, horizon {horizon:g} s, noise {noise_std:g}, model mismatch "
+        f"{'on' if mismatch else 'off'}; thresholds from {calibration_runs} fault-free runs "
+        "per method. Divergences: "
+        + ", ".join(f"{m.upper()} {n}" for m, n in summary["divergences"].items())
+        + ".",
+        "",
+        markdown_table(header, table),
+        "![distributions](distributions.png)",
+        "",
+    ]
+    (out / "summary.md").write_text("\n".join(text))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    distribution_plot(
+        [r for r in rows if not r["diverged"]],
+        [(k, label, scale) for k, label, scale in RUN_METRICS],
+        title=f"{runs} random runs" + (" with model mismatch" if mismatch else ""),
+    ).savefig(out / "distributions.png", dpi=100)
+    return summary

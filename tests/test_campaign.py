@@ -1,0 +1,128 @@
+"""Campaigns: chunked storage that resumes without loss or duplication (also after a real
+kill), the model-mismatch draw, and the observer that keeps its own model."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from mirrorfdi.campaign import CampaignStore, run_chunks, summarise
+from mirrorfdi.casestudies import spacecraft as sc
+from mirrorfdi.casestudies.spacecraft._campaign import mismatched_plant
+
+
+def _fake_rows(ids, fail_at=None):
+    for i in ids:
+        if i == fail_at:
+            raise KeyboardInterrupt  # stopped in the middle of a chunk
+        yield {"run": i, "value": math.sin(i) * 1e-3, "label": f"r{i}"}
+
+
+def test_a_campaign_stopped_mid_chunk_resumes_to_exactly_the_uninterrupted_rows(tmp_path):
+    ids = list(range(10))
+    whole = CampaignStore(tmp_path / "whole", {"seed": 1})
+    run_chunks(whole, "fault", ids, 3, _fake_rows)
+    stopped = CampaignStore(tmp_path / "stopped", {"seed": 1})
+    with pytest.raises(KeyboardInterrupt):
+        run_chunks(stopped, "fault", ids, 3, lambda part: _fake_rows(part, fail_at=7))
+    # chunks 0 and 1 (runs 0..5) are whole on disk; chunk 2 was lost entirely, not in part
+    assert [r["run"] for r in stopped.rows("fault")] == list(range(6))
+    assert not list((tmp_path / "stopped" / "chunks").glob("*.tmp"))
+    resumed = CampaignStore(tmp_path / "stopped", {"seed": 1})
+    assert run_chunks(resumed, "fault", ids, 3, _fake_rows) == 2  # chunks 2 and 3 only
+    assert resumed.rows("fault") == whole.rows("fault")
+    assert resumed.table("fault").num_rows == 10
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    CampaignStore(tmp_path, {"seed": 1, "runs": 4})
+    with pytest.raises(ValueError, match=r"other settings \(differing: \['runs'\]\)"):
+        CampaignStore(tmp_path, {"seed": 1, "runs": 5})
+
+
+def test_summary_quantiles_per_method_leave_out_missing_values():
+    rows = [{"method": "md", "x": float(v)} for v in range(11)] + [
+        {"method": "gd", "x": None},
+        {"method": "gd", "x": 2.0},
+    ]
+    s = summarise(rows, ["x"])
+    assert s["md"]["x"]["median"] == 5.0 and s["md"]["x"]["p90"] == pytest.approx(9.0)
+    assert s["gd"]["x"]["n"] == 1 and s["gd"]["x"]["max"] == 2.0
+
+
+def test_mismatch_draw_stays_within_its_stated_bounds():
+    for seed in range(5):
+        plant, drawn = mismatched_plant(jax.random.key(seed), True)
+        nominal = sc.Spacecraft()
+        scale = np.diag(np.asarray(plant.inertia)) / np.diag(np.asarray(nominal.inertia))
+        assert ((0.9 <= scale) & (scale <= 1.1)).all()
+        np.testing.assert_allclose(scale, drawn["inertia_scale"], rtol=1e-12)
+        a, b = np.asarray(plant.axes), np.asarray(nominal.axes)
+        np.testing.assert_allclose(np.linalg.norm(a, axis=0), 1.0, rtol=1e-12)
+        tilt = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=0), -1, 1)))
+        assert (tilt <= 1.0 + 1e-9).all()
+        np.testing.assert_allclose(tilt, drawn["axis_tilt_deg"], atol=1e-6)
+        assert plant.wheel_momentum and plant.n_states == 10
+
+
+def test_an_observer_given_the_plant_as_its_model_is_unchanged():
+    from mirrorfdi.observers import WithModel, from_trajectory
+
+    system = sc.Spacecraft()
+    obs = sc.observer(system, "md", "fixed")
+    plain = sc.run_scenario("A", horizon=2.0, observer=obs).trajectory
+    wrapped = sc.run_scenario(
+        "A", horizon=2.0, observer=WithModel(observer=obs, model=system)
+    ).trajectory
+    for leaf_a, leaf_b in zip(jax.tree.leaves(plain.observer), jax.tree.leaves(wrapped.observer)):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    run = from_trajectory(system, WithModel(observer=obs, model=system), wrapped)
+    assert jnp.isfinite(run.fa_hat).all()
+
+
+def _campaign_command(out):
+    return [
+        sys.executable, "-m", "mirrorfdi.cli", "campaign", "--out", str(out), "--runs", "3",
+        "--calibration-runs", "2", "--chunk", "1", "--horizon", "8", "--methods", "md",
+    ]  # fmt: skip
+
+
+def _rows(out):
+    rows = []
+    for path in sorted((out / "chunks").glob("*.parquet")):
+        for r in pq.read_table(path).to_pylist():
+            r.pop("wall_s")
+            rows.append(r)
+    return rows
+
+
+def test_a_killed_campaign_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    done = subprocess.run(_campaign_command(whole), env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    proc = subprocess.Popen(
+        _campaign_command(killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    first = killed / "chunks" / "fault-00000.parquet"
+    deadline = time.monotonic() + 300
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)  # while the second fault chunk runs
+    proc.wait()
+    kept = sorted(p.name for p in (killed / "chunks").iterdir())
+    assert "fault-00002.parquet" not in kept, "the kill came too late to test a resume"
+    again = subprocess.run(_campaign_command(killed), env=env, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert _rows(killed) == _rows(whole)
+    summary = json.loads((killed / "summary.json").read_text())
+    assert summary["runs"] == 3 and (killed / "distributions.png").is_file()
