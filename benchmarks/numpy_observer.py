@@ -7,8 +7,8 @@ textbook one of numpy_spacecraft.py. It serves twice, like that file: as the spe
 of the `observer` benchmark section, and, in tests/test_numpy_observer.py, as an independent
 answer the JAX co-simulation must reproduce.
 
-The observer (state estimate x_hat, weights W_a, W_s, features phi_a = (u / u_s, 1) and
-phi_s = (1)):
+The observer (state estimate x_hat, weights W_a, W_s, fixed features phi_a = (u / u_s, 1)
+and phi_s = (1), or the learned features of the case study, `NumpyMLP`):
 
     fa_hat = W_a^T phi_a,   fs_hat = W_s^T phi_s,   r = y - (x_hat + E fs_hat),
     x_hat' = f(x_hat) + g(x_hat) (u + fa_hat) + L r,
@@ -72,11 +72,20 @@ class NumpyObserver:
 
     def __init__(self, observer):
         features_a, features_s = observer.actuator_features, observer.sensor_features
-        if type(features_a).__name__ != "InputAndBias" or features_a.n_inputs != N_INPUTS:
-            raise TypeError(f"actuator features must be InputAndBias(4), got {features_a!r}.")
-        if type(features_s).__name__ != "Constant":
-            raise TypeError(f"sensor features must be Constant(), got {features_s!r}.")
-        self.input_scale = float(features_a.input_scale)
+        names = (type(features_a).__name__, type(features_s).__name__)
+        if names == ("LearnedFeatures", "LearnedFeatures"):
+            self.learned = True
+            self.phi_a, self.phi_s = NumpyMLP(features_a), NumpyMLP(features_s)
+            self.n_a, self.n_s = features_a.n_features, features_s.n_features
+        elif names == ("InputAndBias", "Constant") and features_a.n_inputs == N_INPUTS:
+            self.learned = False
+            self.input_scale = float(features_a.input_scale)
+            self.n_a, self.n_s = N_INPUTS + 1, 1  # features per channel
+        else:
+            raise TypeError(
+                "features must be InputAndBias(4) and Constant(), or two LearnedFeatures; got "
+                f"{names}."
+            )
         self.gain = np.asarray(observer.gain, dtype=float)
         metric = np.asarray(observer.metric, dtype=float)
         if self.gain.shape != (N_STATES, N_OUTPUTS) or metric.shape != (N_STATES, N_STATES):
@@ -89,8 +98,7 @@ class NumpyObserver:
         self.c2 = None if observer.normalisation is None else float(observer.normalisation) ** 2
         self.x_hat0 = np.asarray(observer.x_hat0, dtype=float)
         self.substeps = int(getattr(observer, "substeps", 1))  # RK4 steps per sample
-        self.n_a, self.n_s = N_INPUTS + 1, 1  # features per channel
-        self.rows, self.cols = self.n_a, N_INPUTS + N_SENSOR
+        self.rows, self.cols = max(self.n_a, self.n_s), N_INPUTS + N_SENSOR
         # Per column of W: rate, sigma and the mirror map's constants.
         self.gamma = np.concatenate([gamma_a, gamma_s])
         self.sigma = np.concatenate(
@@ -103,24 +111,29 @@ class NumpyObserver:
         self.beta_xi = np.concatenate([beta_xi_a, beta_xi_s])
         self.alpha_eps = self.alpha * self.eps
         self.size = N_STATES + self.rows * self.cols
+        zeros = np.zeros
+        self.wa0 = zeros((self.n_a, N_INPUTS)) if observer.wa0 is None else np.asarray(observer.wa0)
+        self.ws0 = zeros((self.n_s, N_SENSOR)) if observer.ws0 is None else np.asarray(observer.ws0)
 
     def init(self):
-        """The flat joint state at the first sample: x_hat0 and zero weights."""
-        state = np.zeros(self.size)
-        state[:N_STATES] = self.x_hat0
-        return state
+        """The flat joint state at the first sample: x_hat0 and the initial weights."""
+        return self.pack(self.x_hat0, self.wa0, self.ws0)
 
     def pack(self, x_hat, wa, ws):
         """The flat state of (x_hat, W_a, W_s)."""
         w = np.zeros((self.rows, self.cols))
-        w[:, :N_INPUTS], w[: self.n_s, N_INPUTS:] = wa, ws
+        w[: self.n_a, :N_INPUTS], w[: self.n_s, N_INPUTS:] = wa, ws
         return np.concatenate([np.asarray(x_hat, dtype=float), w.ravel()])
 
     def unpack(self, state):
         """(x_hat, W_a, W_s) of a flat state, or of a stack of them (last axis flat)."""
         lead = state.shape[:-1]
         w = state[..., N_STATES:].reshape(*lead, self.rows, self.cols)
-        return state[..., :N_STATES], w[..., :, :N_INPUTS], w[..., : self.n_s, N_INPUTS:]
+        return (
+            state[..., :N_STATES],
+            w[..., : self.n_a, :N_INPUTS],
+            w[..., : self.n_s, N_INPUTS:],
+        )
 
     def inverse_hessian(self, w, v):
         """Column j: K_j^-1 v_j, K_j = a_j I - b_j w_j w_j^T with s_j = sqrt(|w_j|^2 + eps_j),
@@ -131,15 +144,36 @@ class NumpyObserver:
         coef = (self.alpha / s3) * (w * v).sum(axis=0) / (self.beta_xi + self.alpha_eps / s3)
         return (v + coef * w) / (self.beta_xi + self.alpha / s)
 
-    def rates(self, state, y, u, phi_a, features, column_scale):
-        """The joint vector field with y, u held. ``features`` (5 x 7) holds each column's
-        feature vector and ``column_scale`` its normalisation: they depend on u only (not on
-        x_hat), so the step computes them once."""
+    def column_features(self, x_hat, u):
+        """(phi_a, phi_s, features, column_scale): ``features`` (rows x 7) holds each column's
+        feature vector (zero-padded), ``column_scale`` its normalisation."""
+        if self.learned:
+            phi_a, phi_s = self.phi_a(x_hat, u), self.phi_s(x_hat, u)
+        else:
+            phi_a, phi_s = np.append(u / self.input_scale, 1.0), np.ones(1)
+        features = np.zeros((self.rows, self.cols))
+        features[: self.n_a, :N_INPUTS] = phi_a[:, None]
+        features[: self.n_s, N_INPUTS:] = phi_s[:, None]
+        if self.c2 is None:
+            column_scale = 1.0
+        else:
+            column_scale = np.concatenate(
+                [
+                    np.full(N_INPUTS, 1.0 / (1.0 + (phi_a @ phi_a) / self.c2)),
+                    np.full(N_SENSOR, 1.0 / (1.0 + (phi_s @ phi_s) / self.c2)),
+                ]
+            )
+        return phi_a, phi_s, features, column_scale
+
+    def rates(self, state, y, u, cached=None):
+        """The joint vector field with y, u held. Fixed features depend on u only, so the
+        step passes them in ``cached``; learned ones are evaluated at this x_hat."""
         x_hat = state[:N_STATES]
         w = state[N_STATES:].reshape(self.rows, self.cols)
-        fa_hat = phi_a @ w[:, :N_INPUTS]
+        phi_a, phi_s, features, column_scale = cached or self.column_features(x_hat, u)
+        fa_hat = phi_a @ w[: self.n_a, :N_INPUTS]
         r = y - x_hat
-        r[:3] -= w[0, N_INPUTS:]  # fs_hat = W_s^T (1)
+        r[:3] -= phi_s @ w[: self.n_s, N_INPUTS:]  # fs_hat = W_s^T phi_s
         x_dot = rhs(x_hat, AXES @ (u + fa_hat)) + self.gain @ r
         # g(x)^T v = PER_TORQUE^T W(theta)^T v[3:6]
         z = PER_TORQUE.T @ (euler_rates_matrix(x_hat).T @ (self.metric_gain @ r))
@@ -150,29 +184,40 @@ class NumpyObserver:
 
     def step(self, state, y, u, dt):
         """``substeps`` RK4 steps of dt / substeps with y and u held (one by default)."""
-        phi_a = np.append(u / self.input_scale, 1.0)
-        features = np.zeros((self.rows, self.cols))
-        features[:, :N_INPUTS] = phi_a[:, None]
-        features[0, N_INPUTS:] = 1.0  # phi_s = (1)
-        if self.c2 is None:
-            column_scale = 1.0
-        else:
-            column_scale = np.concatenate(
-                [
-                    np.full(N_INPUTS, 1.0 / (1.0 + (phi_a @ phi_a) / self.c2)),
-                    np.full(N_SENSOR, 1.0 / (1.0 + 1.0 / self.c2)),
-                ]
-            )
-        args = (y, u, phi_a, features, column_scale)
+        cached = None if self.learned else self.column_features(None, u)
         h = dt / self.substeps
         half = 0.5 * h
         for _ in range(self.substeps):
-            k1 = self.rates(state, *args)
-            k2 = self.rates(state + half * k1, *args)
-            k3 = self.rates(state + half * k2, *args)
-            k4 = self.rates(state + h * k3, *args)
+            k1 = self.rates(state, y, u, cached)
+            k2 = self.rates(state + half * k1, y, u, cached)
+            k3 = self.rates(state + half * k2, y, u, cached)
+            k4 = self.rates(state + h * k3, y, u, cached)
             state = state + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return state
+
+
+class NumpyMLP:
+    """`LearnedFeatures` in NumPy: phi = (T (concat(z0[skip], tanh-MLP(z0)) - m), 1) with
+    z0 = ((x_hat, u) - mu) / s. Only the arrays are read from the JAX module."""
+
+    def __init__(self, features):
+        self.layers = [
+            (np.asarray(layer.weight, dtype=float), np.asarray(layer.bias, dtype=float))
+            for layer in features.layers
+        ]
+        self.mean = np.asarray(features.input_mean, dtype=float)
+        self.std = np.asarray(features.input_std, dtype=float)
+        self.skip = list(features.passthrough)
+        self.out_mean = np.asarray(features.output_mean, dtype=float)
+        self.transform = np.asarray(features.output_transform, dtype=float)
+
+    def __call__(self, x_hat, u):
+        z0 = (np.concatenate([x_hat, u]) - self.mean) / self.std
+        z = z0
+        for weight, bias in self.layers:
+            z = np.tanh(weight @ z + bias)
+        body = self.transform @ (np.concatenate([z0[self.skip], z]) - self.out_mean)
+        return np.append(body, 1.0)
 
 
 def simulate(observer, horizon: float = 60.0, dt: float = 1e-3, *, t0: float = 0.0, x0=None):

@@ -142,3 +142,14 @@ def test_each_sample_takes_the_observers_substeps(runs):
         increments[substeps] = numpy_obs.unpack(numpy_next)[1] - np.asarray(states.wa)
     first, other = increments.values()
     assert np.abs(other - first).max() > 1e3 * RTOL * np.abs(first).max()
+
+
+def test_numpy_observer_with_the_learned_features_reproduces_the_jax_co_simulation():
+    """The shipped learned features (tanh MLPs of x_hat and u, re-evaluated at every RK4
+    stage) in the window where every fault is active: the same tolerance."""
+    system = sc.Spacecraft()
+    observer = sc.observer(system, "md", "learned")
+    traj, (t, x, u, x_hat, wa, ws) = co_simulate(system, observer, WINDOWS[1], horizon=0.2)
+    np.testing.assert_allclose(np.asarray(traj.x), x, atol=1e-13)
+    assert wa.shape[1:] == (observer.actuator_features.n_features, 4)
+    assert_observer_states_agree(traj.observer, x_hat, wa, ws)
