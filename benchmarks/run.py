@@ -28,24 +28,16 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import estimators  # noqa: E402
 import numpy_observer  # noqa: E402
 import numpy_spacecraft  # noqa: E402
+from estimators import best_of, scenario_b  # noqa: E402
 
 import mirrorfdi  # noqa: E402
 from mirrorfdi.casestudies import spacecraft as sc  # noqa: E402
 from mirrorfdi.simulation import simulate  # noqa: E402
-from mirrorfdi.systems import FaultScenario, sinusoid  # noqa: E402
 
 console = Console()
-
-
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def cpu_model() -> str:
@@ -70,13 +62,6 @@ def machine() -> dict:
         "jax_devices": [str(d) for d in jax.devices()],
         "mirrorfdi": mirrorfdi.__version__,
     }
-
-
-def scenario_b(roll_amplitude):
-    """Scenario B with the roll sensor amplitude as a (batchable) array."""
-    base = sc.scenario("B")
-    roll = sinusoid(roll_amplitude, 0.6 * np.pi, 15.0, 50.0)
-    return FaultScenario(base.effectiveness_loss, base.actuator_bias, (roll, *base.sensor[1:]))
 
 
 def bench_simulate(repeats: int, quick: bool) -> dict:
@@ -142,8 +127,19 @@ def bench_simulate(repeats: int, quick: bool) -> dict:
     return out
 
 
+def bench_observer_learned(repeats: int, quick: bool) -> dict:
+    """The learned MD observer (what `mirrorfdi reproduce` runs) with the common keys, beside
+    the NumPy observer of numpy_observer.py with the same learned features."""
+
+    def numpy_reference(estimator, horizon):
+        obs = numpy_observer.NumpyObserver(estimator)
+        return numpy_observer.simulate(obs, horizon, 1e-3)[3]
+
+    return estimators.bench_estimator("observer", repeats, quick, numpy_reference)
+
+
 def bench_observer(repeats: int, quick: bool) -> dict:
-    """Scenario B with the case study's observer (`sc.observer(system, "md")`, elastic-net
+    """Scenario B with the fixed-feature observer (`sc.observer(system, "md")`, elastic-net
     mirror descent) stepped every sample: the NumPy loop with numpy_observer.py, one JAX run
     and a vmapped batch of 64 (roll sensor amplitude 0.5x to 1.5x), each also without the
     observer, so its marginal cost per step shows."""
@@ -292,7 +288,11 @@ def bench_isolability(repeats: int, quick: bool) -> dict:
 
 SECTIONS = {
     "simulate": bench_simulate,
-    "observer": bench_observer,
+    "observer": bench_observer_learned,
+    "observer_fixed": bench_observer,
+    "ekf": lambda repeats, quick: estimators.bench_estimator("ekf", repeats, quick),
+    "ukf": lambda repeats, quick: estimators.bench_estimator("ukf", repeats, quick),
+    "filterpy_ukf": estimators.bench_filterpy,
     "isolability": bench_isolability,
 }
 
@@ -314,11 +314,14 @@ def main() -> None:
 
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     results["machine"] = machine()
+    console.print("float64 matrix-multiply peak (NumPy) ...")
+    results["matmul_peak_gflops"] = estimators.matmul_peak_gflops()
     for name in sections:
         results[name] = SECTIONS[name](args.repeats, args.quick)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
 
+    console.print(f"matmul_peak_gflops: {results['matmul_peak_gflops']:,.3g}")
     for section in sections:
         table = Table(title=f"{section} (written to {args.out})")
         table.add_column("key")
