@@ -324,7 +324,7 @@ def observe(
     telemetry: Path | None = typer.Option(
         None,
         help="Run offline on this telemetry (.npz with t, y, u_cmd; or .csv / .parquet, "
-        "docs/observers.md) instead of simulating.",
+        "docs/decisions.md) instead of simulating.",
     ),
     substeps: int = typer.Option(1, help="Telemetry: observer steps per telemetry sample."),
     window: float = typer.Option(4.0, help="Sliding window of the effectiveness estimate (s)."),

@@ -529,6 +529,7 @@ def reproduce(
         )
     if progress:
         progress(len(specs), len(specs), "decisions and metrics")
+    results = {spec: results[spec] for spec in specs}  # plan order, however the runs finished
     return analyse(
         out, results, methods=methods, seeds=seeds, horizon=horizon, trained=trained, start=start
     )
