@@ -90,7 +90,7 @@ class CampaignRunner:
 
     def rows(self, run_id: int, kind: str, thresholds: dict | None = None) -> list[dict]:
         """One row per method for run ``run_id`` of ``kind`` ("calibration" or "fault")."""
-        from ...decisions import dwell_peaks, effectiveness
+        from ...decisions import dwell_peaks, effectiveness, fdi_statistics
         from ...observers import WithModel, from_trajectory
         from ...simulation import simulate
         from . import initial_state, measurement_noise
@@ -133,7 +133,7 @@ class CampaignRunner:
                 a["t"], np.asarray(run.u), a["fa_hat"], window=DECISIONS["eta_window_s"]
             )
             truth = {k: np.asarray(getattr(traj, k)) for k in ("eta", "fa", "fs")}
-            stat = np.concatenate([np.abs(1 - eta_hat), np.abs(a["fs_hat"])], axis=1)
+            stat = fdi_statistics(eta_hat, a["fs_hat"])
             if not np.isfinite(stat).all():
                 out.append(dict(row, diverged=True, error="non-finite estimates"))
                 continue
