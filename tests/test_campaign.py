@@ -124,5 +124,8 @@ def test_a_killed_campaign_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path)
     again = subprocess.run(_campaign_command(killed), env=env, capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
     assert _rows(killed) == _rows(whole)
+    # one schema for every chunk: the folder reads as one table (as pandas.read_parquet does)
+    table = pq.read_table(killed / "chunks")
+    assert table.num_rows == 2 + 3 and table.schema.field("fa_rmse").type == "double"
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["runs"] == 3 and (killed / "distributions.png").is_file()

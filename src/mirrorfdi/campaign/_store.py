@@ -25,10 +25,13 @@ def chunk_path(folder: Path, kind: str, index: int) -> Path:
 
 
 class CampaignStore:
-    """The chunk files of one campaign folder and its settings."""
+    """The chunk files of one campaign folder and its settings. With a ``schema`` every
+    chunk is written with it, so that the folder reads as one table (`read_table` or
+    `pandas.read_parquet` of ``folder / "chunks"``) even where a column is empty in a chunk."""
 
-    def __init__(self, folder: Path, settings: dict):
+    def __init__(self, folder: Path, settings: dict, schema: pa.Schema | None = None):
         self.folder = Path(folder)
+        self.schema = schema
         self.settings = json.loads(json.dumps(settings))  # as it reads back from JSON
         manifest = self.folder / MANIFEST
         if manifest.exists():
@@ -57,7 +60,7 @@ class CampaignStore:
         """Write one finished chunk; it appears under its final name only when complete."""
         path = chunk_path(self.folder, kind, index)
         tmp = path.with_name(path.name + ".tmp")
-        pq.write_table(pa.Table.from_pylist(rows), tmp)
+        pq.write_table(pa.Table.from_pylist(rows, schema=self.schema), tmp)
         os.replace(tmp, path)
         return path
 

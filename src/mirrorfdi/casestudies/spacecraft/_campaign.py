@@ -19,6 +19,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pyarrow as pa
 
 from ..._core.errors import DivergenceError
 from ._reproduce import DECISIONS, METHODS, NOISE_STD, SAVE_EVERY, channels, method_observer
@@ -69,12 +70,20 @@ def _scenario(key, kind: str, horizon: float):
     return sample_scenario(key, 4, 3, horizon, fault_distribution())
 
 
-#: Every row has every column (None where it does not apply), so that chunks share a schema.
-COLUMNS = (
-    ["run", "kind", "method", "diverged", "error", "inertia_scale", "axis_tilt_deg", "wall_s"]
-    + ["n_loss", "n_actuator_faults", "n_sensor_faults", "faults", "detected", "eta_band_never"]
-    + [k for k, _, _ in RUN_METRICS]
-)
+#: Every row has every column (None where it does not apply), with one schema for all chunks.
+_TEXT = ["kind", "method", "error", "inertia_scale", "axis_tilt_deg"]
+_COUNTS = ["run", "n_loss", "n_actuator_faults", "n_sensor_faults", "faults", "detected"]
+_COUNTS += ["eta_band_never", "missed", "false_alarms"]
+_REALS = ["wall_s"] + [k for k, _, _ in RUN_METRICS if k not in ("missed", "false_alarms")]
+COLUMNS = _TEXT[:2] + ["diverged"] + _TEXT[2:] + _COUNTS + _REALS
+
+
+def schema(channel_names) -> pa.Schema:
+    """The Parquet schema of a campaign's rows (``peak <channel>`` for calibration runs)."""
+    types = {c: pa.string() for c in _TEXT} | {c: pa.int64() for c in _COUNTS}
+    types |= {c: pa.float64() for c in _REALS} | {"diverged": pa.bool_()}
+    fields = [(c, types[c]) for c in COLUMNS]
+    return pa.schema(fields + [(f"peak {n}", pa.float64()) for n in channel_names])
 
 
 class CampaignRunner:
@@ -260,10 +269,12 @@ def campaign(
         "trained": str(trained) if trained else "shipped",
         "decisions": DECISIONS,
     }
-    store = CampaignStore(out, settings)
+    from . import Spacecraft
+
+    names, _ = channels(Spacecraft())
+    store = CampaignStore(out, settings, schema(names))  # refuses other settings at once
     start = time.perf_counter()
     runner = CampaignRunner(settings, trained)
-    names, _ = channels(runner.model)
     say = progress or (lambda *_: None)
 
     def calibration_chunk(ids):
