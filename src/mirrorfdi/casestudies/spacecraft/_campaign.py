@@ -22,7 +22,15 @@ import numpy as np
 import pyarrow as pa
 
 from ..._core.errors import DivergenceError
-from ._reproduce import DECISIONS, METHODS, NOISE_STD, SAVE_EVERY, channels, method_observer
+from ._reproduce import (
+    DECISIONS,
+    METHODS,
+    NOISE_STD,
+    SAVE_EVERY,
+    channels,
+    decide,
+    method_observer,
+)
 
 #: Metrics of a fault run, with their label and display scale, in summary order.
 RUN_METRICS = [
@@ -153,15 +161,14 @@ class CampaignRunner:
                 row.update({f"peak {n}": float(p) for n, p in zip(names, peaks)})
             else:
                 row.update(
-                    _fault_metrics(a, eta_hat, truth, stat, thresholds[method], scenario, names)
+                    _fault_metrics(a, eta_hat, truth, thresholds[method], scenario, self.model)
                 )
             row["wall_s"] = time.perf_counter() - start
             out.append(row)
         return out
 
 
-def _fault_metrics(a, eta_hat, truth, stat, threshold, scenario, names) -> dict:
-    from ...decisions import detect
+def _fault_metrics(a, eta_hat, truth, threshold, scenario, model) -> dict:
     from ...metrics import detection_metrics
 
     t = a["t"]
@@ -170,23 +177,13 @@ def _fault_metrics(a, eta_hat, truth, stat, threshold, scenario, names) -> dict:
     loss = truth["eta"] != 1.0
     after = t >= DECISIONS["arm_after_s"]
     healthy = ~fa_active & after[:, None]
-    det = detect(
-        t,
-        stat,
-        threshold,
-        dwell=DECISIONS["dwell_s"],
-        clear_after=DECISIONS["clear_after_s"],
-        arm_after=DECISIONS["arm_after_s"],
-        channels=names,
-        kinds=("actuator",) * 4 + ("sensor",) * 3,
-        estimate=np.concatenate([eta_hat, a["fs_hat"]], axis=1),
-    )
+    det = decide({"t": t, "eta_hat": eta_hat, "fs_hat": a["fs_hat"]}, threshold, model)
     active = np.concatenate([fa_active, fs_active], axis=1)
     dm = detection_metrics(
         t,
         alarm=det.alarm,
         active=active,
-        channels=names,
+        channels=det.channels,
         events=det.events,
         grace=DECISIONS["grace_s"],
     )
