@@ -47,7 +47,7 @@ class CampaignStore:
                     "resume it with the same options or use another folder."
                 )
         else:
-            (self.folder / "chunks").mkdir(parents=True, exist_ok=True)
+            self.folder.mkdir(parents=True, exist_ok=True)
             tmp = manifest.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(self.settings, indent=2) + "\n")
             os.replace(tmp, manifest)
