@@ -318,6 +318,8 @@ def main() -> None:
     results["matmul_peak_gflops"] = estimators.matmul_peak_gflops()
     for name in sections:
         results[name] = SECTIONS[name](args.repeats, args.quick)
+        # the roofline of the run each section was measured in (--only keeps older sections)
+        results[name]["matmul_peak_gflops_same_run"] = results["matmul_peak_gflops"]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
 
