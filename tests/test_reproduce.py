@@ -119,6 +119,22 @@ def test_diagnose_finds_the_first_faults_of_scenario_b_in_a_csv(recorded, tmp_pa
     assert again.exit_code == 0, again.output
     diag2 = json.loads((tmp_path / "d2" / "diagnosis.json").read_text())
     assert diag2["events"] == diag["events"]
+    # an npz with the simulation's truth is also scored against it
+    scored = runner.invoke(
+        app,
+        [
+            "diagnose",
+            str(folder / "b.npz"),
+            "--out",
+            str(tmp_path / "d4"),
+            "--thresholds",
+            str(saved),
+        ],
+    )
+    assert scored.exit_code == 0, scored.output
+    metrics = json.loads((tmp_path / "d4" / "diagnosis.json").read_text())["metrics"]
+    assert metrics["detection"]["channels"]["wheel 3"]["detected"] == 1
+    assert metrics["estimation"]["actuators"]["wheel 3"]["rmse_fault"] > 0
     bad = runner.invoke(
         app,
         [

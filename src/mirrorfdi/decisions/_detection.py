@@ -207,10 +207,6 @@ def calibrate_thresholds(
     statistics = np.asarray(statistics, dtype=float)
     if statistics.ndim != 3 or statistics.shape[0] < 1:
         raise ShapeError(f"expected statistics of shape (runs, N, c), got {statistics.shape}.")
-    if not 0.0 < false_alarm_rate < 1.0:
-        raise ValueError(f"false_alarm_rate must be in (0, 1), got {false_alarm_rate!r}.")
-    if not margin >= 1.0:
-        raise ValueError(f"margin must be >= 1, got {margin!r}.")
     peaks = np.asarray([dwell_peaks(t, s, dwell=dwell, arm_after=arm_after) for s in statistics])
     return thresholds_from_peaks(
         peaks,

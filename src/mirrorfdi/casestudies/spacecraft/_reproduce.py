@@ -872,7 +872,7 @@ def diagnose(
     ``noise_std`` recorded at the telemetry's own rate and observed the same way.
     """
     from ...decisions import effectiveness
-    from ...metrics import detection_metrics, estimation_metrics, markdown_table
+    from ...metrics import markdown_table
     from ...observers import observe_telemetry, read_telemetry
     from ...plots import estimates_plot, event_timeline_plot
     from . import DT, Spacecraft
@@ -962,33 +962,10 @@ def diagnose(
         fa_active = (truth["eta"] != 1.0) | (truth["fa"] != 0.0)
         fs_active = truth["fs"] != 0.0
         active = np.concatenate([fa_active, fs_active], axis=1)
-        result["metrics"] = {
-            "estimation": estimation_metrics(
-                r["t"],
-                fa=truth["fa"],
-                fa_hat=r["fa_hat"],
-                fa_active=fa_active,
-                fs=truth["fs"],
-                fs_hat=r["fs_hat"],
-                fs_active=fs_active,
-                x=truth["x"],
-                x_hat=r["x_hat"],
-                actuator_names=system.actuator_fault_names,
-                sensor_names=system.sensor_fault_names,
-                state_names=system.state_names,
-                eta=truth["eta"],
-                eta_hat=r["eta_hat"],
-                eta_lag=window,
-            ),
-            "detection": detection_metrics(
-                r["t"],
-                alarm=det.alarm,
-                active=active,
-                channels=names,
-                events=det.events,
-                grace=DECISIONS["grace_s"],
-            ),
-        }
+        # the metrics of a reproduced run: the same evaluation, on the file's truth
+        result["metrics"] = evaluate(
+            {**r, **truth, "fa_active": fa_active, "fs_active": fs_active}, det, system
+        )
     else:
         active = np.zeros_like(det.alarm)
     event_timeline_plot(
