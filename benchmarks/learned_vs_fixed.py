@@ -5,7 +5,7 @@ of `fault_distribution`, 60 s, measurement noise 1e-4) with the fixed features a
 learned features of each trained folder given, and prints the fault-estimate RMSE averaged
 over the runs. Run:
 
-    .venv/bin/python benchmarks/learned_vs_fixed.py [--runs 8] [TRAINED_DIR ...]
+    .venv/bin/python benchmarks/learned_vs_fixed.py [--runs 32] [TRAINED_DIR ...]
 
 (no folder: the estimators shipped with the package).
 """
@@ -63,7 +63,7 @@ def evaluate(observer, scenarios, n_runs):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trained", nargs="*", type=Path)
-    parser.add_argument("--runs", type=int, default=8)
+    parser.add_argument("--runs", type=int, default=32)
     args = parser.parse_args()
     system = sc.Spacecraft()
     scenarios = sample_scenarios(99, args.runs, 4, 3, sc.HORIZON, sc.fault_distribution())

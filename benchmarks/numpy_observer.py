@@ -197,8 +197,8 @@ class NumpyObserver:
 
 
 class NumpyMLP:
-    """`LearnedFeatures` in NumPy: phi = (T (concat(z0[skip], tanh-MLP(z0)) - m), 1) with
-    z0 = ((x_hat, u) - mu) / s. Only the arrays are read from the JAX module."""
+    """`LearnedFeatures` in NumPy: phi = (T (concat(v[skip] / c, tanh-MLP(z0)) - m), 1) with
+    v = (x_hat, u) and z0 = (v - mu) / s. Only the arrays are read from the JAX module."""
 
     def __init__(self, features):
         self.layers = [
@@ -208,15 +208,18 @@ class NumpyMLP:
         self.mean = np.asarray(features.input_mean, dtype=float)
         self.std = np.asarray(features.input_std, dtype=float)
         self.skip = list(features.passthrough)
+        self.skip_scale = np.asarray(features.passthrough_scale, dtype=float)
         self.out_mean = np.asarray(features.output_mean, dtype=float)
         self.transform = np.asarray(features.output_transform, dtype=float)
 
     def __call__(self, x_hat, u):
-        z0 = (np.concatenate([x_hat, u]) - self.mean) / self.std
-        z = z0
+        v = np.concatenate([x_hat, u])
+        z = (v - self.mean) / self.std
         for weight, bias in self.layers:
             z = np.tanh(weight @ z + bias)
-        body = self.transform @ (np.concatenate([z0[self.skip], z]) - self.out_mean)
+        body = self.transform @ (
+            np.concatenate([v[self.skip] / self.skip_scale, z]) - self.out_mean
+        )
         return np.append(body, 1.0)
 
 

@@ -52,6 +52,7 @@ def save_estimators(
             "hidden": first.out_features,
             "n_learned": last.out_features,
             "passthrough": list(est.features.passthrough),
+            "passthrough_scale": [float(v) for v in est.features.passthrough_scale],
             "n_features": est.features.n_features,
             "n_outputs": int(est.w.shape[1]),
             "input_mean": [float(v) for v in est.features.input_mean],

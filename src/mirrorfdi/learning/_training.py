@@ -31,7 +31,10 @@ MODES = ("basis", "regression")
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Network size, optimiser and stopping. ``segment`` (s) and ``ridge`` (lambda, relative
-    to the segment length) are used by the ``"basis"`` mode only."""
+    to the segment length) are used by the ``"basis"`` mode only. ``passthrough``: indices of
+    the inputs (x, u) that are also features as they are, divided by ``passthrough_scale``
+    (default: their training std); ``learned_rms``: the RMS of each learned feature after
+    whitening (`LearnedFeatures.whitened`)."""
 
     mode: str = "basis"
     hidden: int = 32
@@ -44,6 +47,8 @@ class TrainConfig:
     segment: float = 5.0
     ridge: float = 1e-3
     passthrough: tuple[int, ...] = ()
+    passthrough_scale: tuple[float, ...] | None = None
+    learned_rms: float = 1.0
     seed: int = 0
 
     def __post_init__(self):
@@ -131,6 +136,7 @@ def train_estimator(
         input_std=std,
         key=k_net,
         passthrough=config.passthrough,
+        passthrough_scale=config.passthrough_scale,
     )
     n_out = ft.shape[-1]
     w0 = 0.01 * jax.random.normal(k_w, (features.n_features, n_out))
@@ -182,7 +188,9 @@ def train_estimator(
     w_old = np.asarray(model.w)
     old_features = model.features
     phi_old = np.asarray(model.phi(zt_j)).reshape(-1, old_features.n_features)
-    model = eqx.tree_at(lambda m: m.features, model, old_features.whitened(jnp.asarray(phi_old)))
+    model = eqx.tree_at(
+        lambda m: m.features, model, old_features.whitened(jnp.asarray(phi_old), config.learned_rms)
+    )
     if config.mode == "basis":
         # the last layer in hindsight over all training data: a reference fit, not a prior
         phi = np.asarray(model.phi(zt_j)).reshape(-1, model.features.n_features)

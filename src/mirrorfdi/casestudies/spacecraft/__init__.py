@@ -17,6 +17,7 @@ and rates (p = 6, default) or attitude only (p = 3, an analysis configuration).
 Everything here is specific to the case study; no generic module imports it.
 """
 
+import dataclasses
 import functools
 import json
 import math
@@ -68,9 +69,9 @@ OBSERVER_DEFAULTS = {
     "eps": 1e-8,
     "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
 }
-#: With the learned features the adaptation rate is tuned separately (docs/learning.md):
-#: best of gamma_a in {10, 30} on held-out scenarios, as 10 was for the fixed features.
-LEARNED_OVERRIDES = {"gamma_a": 30.0}
+#: Settings that differ with the learned features: none. gamma_a = 10 was the best of
+#: {10, 15} for them too, on tuning scenarios apart from the held-out ones (docs/learning.md).
+LEARNED_OVERRIDES: dict = {}
 LAWS = ("md", "gd")
 FEATURES = ("learned", "fixed")
 #: The trained estimators shipped with the package (`mirrorfdi train spacecraft` rewrites them).
@@ -571,9 +572,12 @@ def random_reference_run(key):
 
 
 def training_setup(quick: bool = False):
-    """``(DatasetSpec, TrainConfig)`` of the case study's fault estimators. The data: random
-    scenarios of `fault_distribution` over 60 s (30 s quick), noise 1e-4 on every output,
-    and network inputs perturbed by 2 mrad (mrad/s), the size of the observer's errors."""
+    """``(DatasetSpec, {"fa": TrainConfig, "fs": TrainConfig})`` of the case study's fault
+    estimators. The data: random scenarios of `fault_distribution` over 60 s (30 s quick),
+    noise 1e-4 on every output, and network inputs perturbed by 2 mrad (mrad/s), the size
+    of the observer's errors. The actuator network passes the wheel torques through as
+    features u / `INPUT_SCALE` (the exact basis of a loss of effectiveness, as in the fixed
+    features) beside 12 learned ones at RMS 0.5 (docs/learning.md)."""
     from ...learning import DatasetSpec, TrainConfig
 
     counts = dict(n_train=24, n_validation=8, n_test=8) if quick else {}
@@ -584,22 +588,27 @@ def training_setup(quick: bool = False):
         state_perturbation=(2e-3,),
         distribution=fault_distribution(),
     )
-    config = TrainConfig(max_steps=400 if quick else 3000)
-    return spec, config
+    sensor = TrainConfig(max_steps=400 if quick else 3000)
+    n = Spacecraft().n_states
+    actuator = dataclasses.replace(
+        sensor,
+        passthrough=tuple(range(n, n + 4)),
+        passthrough_scale=(INPUT_SCALE,) * 4,
+        learned_rms=0.5,
+    )
+    return spec, {"fa": actuator, "fs": sensor}
 
 
 def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=None) -> dict:
     """Generate (or reuse) the data set in ``out/data.npz``, train both estimators, write
     them to ``out`` with their metadata, and return that metadata. ``progress(stage, done,
     total)`` reports data generation (``"data"``) and training (``"fa"``, ``"fs"``)."""
-    import dataclasses
-
     from ...learning import load_or_generate, save_estimators, train_estimator
 
     out = Path(out)
-    spec, config = training_setup(quick)
+    spec, configs = training_setup(quick)
     if mode is not None:
-        config = dataclasses.replace(config, mode=mode)
+        configs = {t: dataclasses.replace(c, mode=mode) for t, c in configs.items()}
     system = Spacecraft()
     controller = AttitudePD(system)
     report = None if progress is None else (lambda stage: lambda *a: progress(stage, *a))
@@ -616,17 +625,18 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
         target: train_estimator(
             data,
             target,
-            config,
+            configs[target],
             progress=None if report is None else (lambda s, n, v, t=target: progress(t, s, n, v)),
         )
         for target in ("fa", "fs")
     }
+    mode = configs["fa"].mode
     info = {
-        "mode": config.mode,
-        "prior": config.mode == "regression",
+        "mode": mode,
+        "prior": mode == "regression",
         "data_seed": spec.seed,
         "dataset": spec.to_json(),
-        "training": dataclasses.asdict(config),
+        "training": {t: dataclasses.asdict(c) for t, c in configs.items()},
         "quick": quick,
         "validation_loss": {t: r.best_validation_loss for t, r in results.items()},
         "best_step": {t: r.best_step for t, r in results.items()},
