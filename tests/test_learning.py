@@ -155,6 +155,28 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
     fit_w = phi_w @ np.linalg.lstsq(phi_w, target, rcond=None)[0]
     np.testing.assert_allclose(fit_w, fit, atol=1e-9)
     assert white.n_features == features.n_features == 2 + 6 + 1
+    # bad settings are refused, naming what was expected
+    with pytest.raises(ConfigurationError, match=r"passthrough indices must lie in \[0, 10\)"):
+        LearnedFeatures(
+            10, 4, 2, input_mean=np.zeros(10), input_std=np.ones(10), key=key, passthrough=(10,)
+        )
+    with pytest.raises(ConfigurationError, match="passthrough_scale needs 2 values, got 3"):
+        LearnedFeatures(
+            10,
+            4,
+            2,
+            input_mean=np.zeros(10),
+            input_std=np.ones(10),
+            key=key,
+            passthrough=(7, 8),
+            passthrough_scale=(1.0, 1.0, 1.0),
+        )
+    from mirrorfdi.learning import TrainConfig
+
+    with pytest.raises(ConfigurationError, match="learned_rms must be positive, got 0"):
+        TrainConfig(learned_rms=0)
+    with pytest.raises(ConfigurationError, match="one positive scale per passthrough input"):
+        TrainConfig(passthrough=(6, 7), passthrough_scale=(0.01,))
     # whitening twice changes nothing more
     again = np.asarray(jax.vmap(white.whitened(jnp.asarray(phi_w)))(x, u))
     np.testing.assert_allclose(again, phi_w, atol=1e-9)

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._core.errors import ConfigurationError
 from .._core.types import Input, State
 from ..observers import AbstractFeatures
 
@@ -54,9 +55,19 @@ class LearnedFeatures(AbstractFeatures):
         self.input_mean = jnp.asarray(input_mean, dtype=float)
         self.input_std = jnp.asarray(input_std, dtype=float)
         self.passthrough = tuple(int(i) for i in passthrough)
+        if any(not 0 <= i < n_in for i in self.passthrough):
+            raise ConfigurationError(
+                f"passthrough indices must lie in [0, {n_in}) (the inputs (x, u)), "
+                f"got {self.passthrough}."
+            )
         scale = self.input_std[jnp.asarray(self.passthrough, dtype=int)]
         if passthrough_scale is not None:
-            scale = jnp.broadcast_to(jnp.asarray(passthrough_scale, dtype=float), scale.shape)
+            given = jnp.asarray(passthrough_scale, dtype=float).reshape(-1)
+            if given.shape != scale.shape:
+                raise ConfigurationError(
+                    f"passthrough_scale needs {scale.size} values, got {given.size}."
+                )
+            scale = given
         self.passthrough_scale = scale
         n_body = len(self.passthrough) + n_learned
         self.output_mean = jnp.zeros(n_body)

@@ -54,6 +54,16 @@ class TrainConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ConfigurationError(f"mode must be one of {MODES}, got {self.mode!r}.")
+        if not self.learned_rms > 0:
+            raise ConfigurationError(f"learned_rms must be positive, got {self.learned_rms}.")
+        if self.passthrough_scale is not None and (
+            len(self.passthrough_scale) != len(self.passthrough)
+            or not all(c > 0 for c in self.passthrough_scale)
+        ):
+            raise ConfigurationError(
+                f"passthrough_scale needs one positive scale per passthrough input "
+                f"({len(self.passthrough)}), got {self.passthrough_scale}."
+            )
 
 
 @dataclasses.dataclass(frozen=True)
