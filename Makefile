@@ -24,7 +24,7 @@ test: venv
 
 bench: venv
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
-	$(BIN)/python benchmarks/run.py --out benchmarks/latest.json
+	$(BIN)/mirrorfdi bench --out benchmarks/latest.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from mirrorfdi import ConfigurationError
 from mirrorfdi.cli._app import app
 
 runner = CliRunner()
@@ -241,3 +242,17 @@ def test_observe_rejects_bad_telemetry_in_one_line(tmp_path):
         app, ["observe", "spacecraft", "--telemetry", str(nokeys), "--out", str(tmp_path / "o")]
     )
     assert "must hold arrays t, y and u_cmd" in str(result.exception) + result.output
+
+
+def test_bench_runs_the_checkout_benchmarks_and_refuses_a_folder_without_them(tmp_path):
+    out = tmp_path / "bench.json"
+    result = runner.invoke(
+        app, ["bench", "--quick", "--only", "isolability", "--repeats", "1", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    results = json.loads(out.read_text())
+    # the section it ran, with the JAX Jacobians agreeing with SymPy's to rounding
+    assert set(results) == {"machine", "matmul_peak_gflops", "isolability"}
+    assert results["isolability"]["max_relative_difference"] < 1e-12
+    with pytest.raises(ConfigurationError, match="none in .*Run it from a clone"):
+        runner.invoke(app, ["bench", "--source", str(tmp_path)], catch_exceptions=False)

@@ -629,6 +629,47 @@ def campaign(
     )
 
 
+def _benchmark_script(source: Path | None) -> Path:
+    """``benchmarks/run.py`` of the source checkout: ``source``, else the working directory,
+    else the checkout this package is installed from (an editable install)."""
+    roots = [source] if source is not None else [Path.cwd(), Path(__file__).resolve().parents[3]]
+    for root in roots:
+        script = Path(root) / "benchmarks" / "run.py"
+        if script.is_file():
+            return script
+    raise ConfigurationError(
+        "mirrorfdi bench runs the benchmarks of a source checkout (benchmarks/run.py); none in "
+        + ", ".join(str(r) for r in roots)
+        + ". Run it from a clone of the repository or pass --source DIR."
+    )
+
+
+@app.command()
+def bench(
+    out: Path = typer.Option(
+        Path("benchmarks/latest.json"), help="JSON file the results are merged into."
+    ),
+    only: list[str] = typer.Option(
+        None, help="Run only this section (repeatable): simulate, observer, ekf, ... ."
+    ),
+    quick: bool = typer.Option(False, help="Short horizons: a smoke run, not a measurement."),
+    repeats: int = typer.Option(3, min=1, help="Timings are the best of this many runs."),
+    source: Path = typer.Option(None, help="The source checkout (default: found)."),
+) -> None:
+    """Run the benchmarks (what `make bench` runs) and write them to OUT: throughput of the
+    simulator and the estimators against NumPy twins, filterpy and the matmul roofline."""
+    import subprocess
+
+    script = _benchmark_script(source)
+    args = [sys.executable, str(script), "--out", str(out.resolve()), "--repeats", str(repeats)]
+    args += ["--quick"] if quick else []
+    for section in only or []:
+        args += ["--only", section]
+    code = subprocess.call(args, cwd=script.parent.parent)
+    if code:
+        raise typer.Exit(code)
+
+
 def run() -> None:
     """Run the app; report the library's own errors as one clear line, exit status 1."""
     try:
