@@ -589,11 +589,12 @@ def training_setup(quick: bool = False):
         distribution=fault_distribution(),
     )
     sensor = TrainConfig(max_steps=400 if quick else 3000)
-    n = Spacecraft().n_states
+    system = Spacecraft()
     actuator = dataclasses.replace(
         sensor,
-        passthrough=tuple(range(n, n + 4)),
-        passthrough_scale=(INPUT_SCALE,) * 4,
+        # the network's inputs are (x, u): u starts at index n_states
+        passthrough=tuple(range(system.n_states, system.n_states + system.n_inputs)),
+        passthrough_scale=(INPUT_SCALE,) * system.n_inputs,
         learned_rms=0.5,
     )
     return spec, {"fa": actuator, "fs": sensor}
