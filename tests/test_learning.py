@@ -155,6 +155,10 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
     fit_w = phi_w @ np.linalg.lstsq(phi_w, target, rcond=None)[0]
     np.testing.assert_allclose(fit_w, fit, atol=1e-9)
     assert white.n_features == features.n_features == 2 + 6 + 1
+    # at learned_rms 0.5: the same, with the learned covariance 0.25 I
+    half = np.asarray(jax.vmap(features.whitened(phi, 0.5))(x, u))
+    np.testing.assert_allclose(half[:, :2], phi_w[:, :2], rtol=1e-12)
+    np.testing.assert_allclose(np.cov(half[:, 2:-1], rowvar=False), 0.25 * np.eye(6), atol=1e-6)
     # bad settings are refused, naming what was expected
     with pytest.raises(ConfigurationError, match=r"passthrough indices must lie in \[0, 10\)"):
         LearnedFeatures(
