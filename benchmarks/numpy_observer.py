@@ -98,6 +98,7 @@ class NumpyObserver:
         self.c2 = None if observer.normalisation is None else float(observer.normalisation) ** 2
         self.x_hat0 = np.asarray(observer.x_hat0, dtype=float)
         self.substeps = int(getattr(observer, "substeps", 1))  # RK4 steps per sample
+        self.warmup = float(getattr(observer, "warmup", 0.0))  # s with the weights held
         self.rows, self.cols = max(self.n_a, self.n_s), N_INPUTS + N_SENSOR
         # Per column of W: rate, sigma and the mirror map's constants.
         self.gamma = np.concatenate([gamma_a, gamma_s])
@@ -165,9 +166,10 @@ class NumpyObserver:
             )
         return phi_a, phi_s, features, column_scale
 
-    def rates(self, state, y, u, cached=None):
-        """The joint vector field with y, u held. Fixed features depend on u only, so the
-        step passes them in ``cached``; learned ones are evaluated at this x_hat."""
+    def rates(self, state, y, u, cached=None, adapt=True):
+        """The joint vector field with y, u held (the weights' part zero unless ``adapt``).
+        Fixed features depend on u only, so the step passes them in ``cached``; learned ones
+        are evaluated at this x_hat."""
         x_hat = state[:N_STATES]
         w = state[N_STATES:].reshape(self.rows, self.cols)
         phi_a, phi_s, features, column_scale = cached or self.column_features(x_hat, u)
@@ -180,18 +182,21 @@ class NumpyObserver:
         error = np.concatenate([z, r[:3]])  # z for the actuator columns, E^T r for the sensor
         w_dot = column_scale * self.inverse_hessian(w, features * (self.gamma * error))
         w_dot -= self.sigma * w
+        if not adapt:
+            w_dot[:] = 0.0
         return np.concatenate([x_dot, w_dot.ravel()])
 
-    def step(self, state, y, u, dt):
-        """``substeps`` RK4 steps of dt / substeps with y and u held (one by default)."""
+    def step(self, state, y, u, dt, adapt=True):
+        """``substeps`` RK4 steps of dt / substeps with y and u held (one by default); the
+        weights held unless ``adapt`` (during the observer's warm-up)."""
         cached = None if self.learned else self.column_features(None, u)
         h = dt / self.substeps
         half = 0.5 * h
         for _ in range(self.substeps):
-            k1 = self.rates(state, y, u, cached)
-            k2 = self.rates(state + half * k1, y, u, cached)
-            k3 = self.rates(state + half * k2, y, u, cached)
-            k4 = self.rates(state + h * k3, y, u, cached)
+            k1 = self.rates(state, y, u, cached, adapt)
+            k2 = self.rates(state + half * k1, y, u, cached, adapt)
+            k3 = self.rates(state + half * k2, y, u, cached, adapt)
+            k4 = self.rates(state + h * k3, y, u, cached, adapt)
             state = state + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         return state
 
@@ -249,5 +254,5 @@ def simulate(observer, horizon: float = 60.0, dt: float = 1e-3, *, t0: float = 0
         if k == n:
             break  # the last sample is recorded, its step discarded
         x = rk4_step(x, torque, dt)
-        xo = observer.step(xo, y, u, dt)
+        xo = observer.step(xo, y, u, dt, adapt=(k + 0.5) * dt >= observer.warmup)
     return ts, xs, us, obs

@@ -30,6 +30,11 @@ RTOL = 1e-10
 # starts clear of the fault switching instants, so no sample time lands a rounding away from
 # a switch.
 WINDOWS = (0.0, 20.5)
+# The weights are held for this long after the first sample of the window from the start
+# (the case study's own warm-up, 1 s, would outlast the window): both sides must hold them
+# and then adapt. A whole number of samples, as the case study's: a step adapts when its
+# midpoint is past the warm-up, half a sample from any rounding.
+WARMUP = {0.0: 0.25, 20.5: 0.0}
 
 
 def co_simulate(system, observer, t0, horizon=HORIZON):
@@ -61,9 +66,8 @@ def runs():
     system = sc.Spacecraft()
     out = {}
     for law in sc.LAWS:
-        observer = sc.observer(system, law)
         for t0 in WINDOWS:
-            out[law, t0] = co_simulate(system, observer, t0)
+            out[law, t0] = co_simulate(system, sc.observer(system, law, warmup=WARMUP[t0]), t0)
     return system, out
 
 
@@ -93,6 +97,11 @@ def test_numpy_observer_reproduces_the_jax_co_simulation(runs, law, t0):
     assert_observer_states_agree(traj.observer, x_hat, wa, ws)
     if t0 > 0:
         assert np.abs(wa).max() > 1e-3 and np.abs(ws).max() > 1e-2  # faults are being learned
+    # weights at sample k come from the steps at samples j < k, held while t_j + DT/2 < t0 + WARMUP
+    held = np.asarray(traj.t) < t0 + WARMUP[t0] + DT / 2
+    assert held.sum() < len(held)
+    for w in (wa, ws, np.asarray(traj.observer.wa), np.asarray(traj.observer.ws)):
+        assert not np.any(w[held]), "the weights moved during the warm-up"
 
 
 def test_the_two_laws_differ_by_far_more_than_the_tolerance(runs):
@@ -148,7 +157,7 @@ def test_numpy_observer_with_the_learned_features_reproduces_the_jax_co_simulati
     """The shipped learned features (tanh MLPs of x_hat and u, re-evaluated at every RK4
     stage) in the window where every fault is active: the same tolerance."""
     system = sc.Spacecraft()
-    observer = sc.observer(system, "md", "learned")
+    observer = sc.observer(system, "md", "learned", warmup=0.0)
     traj, (t, x, u, x_hat, wa, ws) = co_simulate(system, observer, WINDOWS[1], horizon=0.2)
     np.testing.assert_allclose(np.asarray(traj.x), x, atol=1e-13)
     assert wa.shape[1:] == (observer.actuator_features.n_features, 4)

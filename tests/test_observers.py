@@ -105,6 +105,38 @@ def test_designed_rate_bounds_the_state_error_without_faults():
     assert np.abs(np.asarray(traj.observer.wa)).max() == 0.0
 
 
+def test_warmup_keeps_the_initial_error_out_of_the_fault_estimates():
+    """Fault-free, observer 5 mrad off in each angle. A constant attitude offset of the
+    estimate and a constant sensor bias give nearly the same outputs, so weights adapting
+    from the first sample take most of the offset as a sensor fault and keep the state
+    estimate off with it (measured: 3.3 mrad in both after 5 s). With the case study's
+    warm-up (1 s = 5 time constants of the design, leaving exp(-5) of 5 mrad = 34 urad when
+    the weights start) the state converges first: measured fs_hat peak 3e-6 rad and attitude
+    error 1.1e-5 rad at 5 s; the bounds leave a factor of 3 to 5."""
+    from mirrorfdi.observers import from_trajectory
+
+    system = sc.Spacecraft()
+    out = {}
+    for warmup in (0.0, sc.OBSERVER_DEFAULTS["warmup"]):
+        observer = sc.observer(system, "md", warmup=warmup)
+        traj = sc.run_scenario("nominal", horizon=6.0, observer=observer, save_every=10)
+        traj = traj.trajectory
+        run = from_trajectory(system, observer, traj)
+        t = np.asarray(traj.t)
+        error = np.abs(np.asarray(traj.observer.x_hat - traj.x)[t == 5.0, :3]).max()
+        out[warmup] = (np.abs(np.asarray(run.fs_hat)).max(), error)
+    (fs_peak, error), (fs_peak_warm, error_warm) = out.values()
+    assert sc.OBSERVER_DEFAULTS["warmup"] == 5.0 / sc.OBSERVER_RATE
+    assert fs_peak > 2e-3 and error > 2e-3
+    assert fs_peak_warm < 1e-5 and error_warm < 5e-5
+
+
+def test_warmup_must_be_a_time_of_at_least_zero():
+    for bad in (-1.0, float("nan"), [1.0, 2.0]):
+        with pytest.raises(ValueError, match="warmup"):
+            sc.observer(sc.Spacecraft(), "md", warmup=bad)
+
+
 @pytest.fixture(scope="module")
 def scenario_a():
     """Scenario A co-simulated with the case-study observer, MD and GD, and eta_hat over the

@@ -18,11 +18,12 @@ from ._features import AbstractFeatures
 
 
 class ObserverState(eqx.Module):
-    """State estimate and last-layer weights."""
+    """State estimate, last-layer weights, and the time (s) from which the weights adapt."""
 
     x_hat: Float[Array, " n_states"]
     wa: Float[Array, "n_features_a n_actuator_faults"]
     ws: Float[Array, "n_features_s n_sensor_faults"]
+    adapt_from: Float[Array, ""]
 
 
 class AdaptiveObserver(AbstractObserver):
@@ -34,6 +35,13 @@ class AdaptiveObserver(AbstractObserver):
     ``substeps`` RK4 steps integrate each sample interval: the elastic-net law is stiff where
     a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
     $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
+
+    ``warmup`` (s): the last layers stay at their start for that long after the first
+    sample (each step whose midpoint is past it adapts), while $L$ removes the state
+    estimate's initial error. A constant offset of the state estimate and a constant sensor
+    bias can give the same outputs (a yaw offset does in the case study: docs/geometry.md),
+    so adaptation from the first sample learns part of the observer's own initial error as
+    a fault, and only the sigma-modification removes it.
     """
 
     gain: Float[Array, "n_states n_outputs"]
@@ -50,6 +58,7 @@ class AdaptiveObserver(AbstractObserver):
     normalisation: Float[Array, ""] | None
     wa0: Float[Array, "n_features_a n_actuator_faults"] | None
     ws0: Float[Array, "n_features_s n_sensor_faults"] | None
+    warmup: Float[Array, ""]
     substeps: int = eqx.field(static=True)
 
     def __init__(
@@ -70,6 +79,7 @@ class AdaptiveObserver(AbstractObserver):
         wa0=None,
         ws0=None,
         substeps: int = 1,
+        warmup=0.0,
     ):
         self.gain = jnp.asarray(gain, dtype=float)
         n = self.gain.shape[0]
@@ -88,9 +98,11 @@ class AdaptiveObserver(AbstractObserver):
         if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
             raise ValueError(f"substeps must be a positive int, got {substeps!r}.")
         self.substeps = substeps
+        self.warmup = jnp.asarray(warmup, dtype=float)
+        if self.warmup.shape != () or not bool(self.warmup >= 0.0):  # False for NaN too
+            raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
 
     def init(self, system, t0) -> ObserverState:
-        del t0
         wa_shape = (self.actuator_features.n_features, system.n_actuator_faults)
         ws_shape = (self.sensor_features.n_features, system.n_sensor_faults)
         for name, w, shape in (("wa0", self.wa0, wa_shape), ("ws0", self.ws0, ws_shape)):
@@ -100,6 +112,7 @@ class AdaptiveObserver(AbstractObserver):
             x_hat=self.x_hat0,
             wa=jnp.zeros(wa_shape) if self.wa0 is None else self.wa0,
             ws=jnp.zeros(ws_shape) if self.ws0 is None else self.ws0,
+            adapt_from=jnp.asarray(t0, dtype=float) + self.warmup,
         )
 
     def estimates(self, system, state: ObserverState, u):
@@ -109,8 +122,9 @@ class AdaptiveObserver(AbstractObserver):
         fs_hat = state.ws.T @ self.sensor_features(state.x_hat, u)
         return fa_hat, fs_hat
 
-    def rates(self, system, state: ObserverState, y, u) -> ObserverState:
-        """The observer's vector field with $y$ and $u$ held."""
+    def rates(self, system, state: ObserverState, y, u, adapt=1.0) -> ObserverState:
+        """The observer's vector field with $y$ and $u$ held; ``adapt`` (0 or 1) gates the
+        last layers' rates."""
         phi_a = self.actuator_features(state.x_hat, u)
         phi_s = self.sensor_features(state.x_hat, u)
         fa_hat, fs_hat = state.wa.T @ phi_a, state.ws.T @ phi_s
@@ -136,14 +150,19 @@ class AdaptiveObserver(AbstractObserver):
             sigma=self.sigma_s,
             normalisation=self.normalisation,
         )
-        return ObserverState(x_hat=x_dot, wa=wa_dot, ws=ws_dot)
+        return ObserverState(
+            x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
+        )
 
     def step(self, system, state: ObserverState, t, y, u, dt) -> ObserverState:
         """``substeps`` RK4 steps over $[t, t + dt)$ with $y$ and $u$ held."""
         h = dt / self.substeps
+        # A step adapts when its midpoint is past the warm-up: a warm-up of whole samples
+        # then ends on the same sample however a sample interval is split into steps.
+        adapt = jnp.where(t + 0.5 * dt >= state.adapt_from, 1.0, 0.0)
 
         def one(i, s):
-            return RK4().step(lambda _t, s_: self.rates(system, s_, y, u), t + i * h, s, h)
+            return RK4().step(lambda _t, s_: self.rates(system, s_, y, u, adapt), t + i * h, s, h)
 
         if self.substeps == 1:
             return one(0, state)

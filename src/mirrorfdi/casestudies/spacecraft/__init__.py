@@ -62,12 +62,17 @@ OBSERVER_DEFAULTS = {
     "gamma_a": 10.0,
     "gamma_s": 200.0,
     "sigma_a": 0.0,
-    "sigma_s": 1.0,  # 1/s: a constant attitude bias is an attitude offset, so let it leak
+    # 1/s: a constant yaw bias and a yaw offset give the same outputs; the leak settles the
+    # split on the offset (docs/observers.md)
+    "sigma_s": 0.1,
     "normalisation": 1.0,
     "alpha": 1e-2,
     "beta": 1.0,
     "eps": 1e-8,
     "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
+    # s: five time constants of the contraction design, so that the weights do not learn
+    # the observer's initial attitude error (a yaw offset and a yaw-sensor bias look alike)
+    "warmup": 5.0 / OBSERVER_RATE,
 }
 #: Settings that differ with the learned features: none. gamma_a = 10 was the best of
 #: {10, 15} for them too, on tuning scenarios apart from the held-out ones (docs/learning.md).
@@ -467,6 +472,7 @@ def observer(
         sensor_map=mirror_map(system.n_sensor_faults),
         x_hat0=observer_initial_state(system),
         substeps=p["substeps"],
+        warmup=p["warmup"],
     )
 
 
@@ -577,7 +583,9 @@ def training_setup(quick: bool = False):
     noise 1e-4 on every output, and network inputs perturbed by 2 mrad (mrad/s), the size
     of the observer's errors. The actuator network passes the wheel torques through as
     features u / `INPUT_SCALE` (the exact basis of a loss of effectiveness, as in the fixed
-    features) beside 12 learned ones at RMS 0.5 (docs/learning.md)."""
+    features) beside 12 learned ones at RMS 0.5; the sensor network's 12 learned features
+    sit at RMS 0.035 beside the constant, so that the online law moves them slowly
+    (docs/learning.md)."""
     from ...learning import DatasetSpec, TrainConfig
 
     counts = dict(n_train=24, n_validation=8, n_test=8) if quick else {}
@@ -588,10 +596,11 @@ def training_setup(quick: bool = False):
         state_perturbation=(2e-3,),
         distribution=fault_distribution(),
     )
-    sensor = TrainConfig(max_steps=400 if quick else 3000)
+    common = TrainConfig(max_steps=400 if quick else 3000)
+    sensor = dataclasses.replace(common, learned_rms=0.035)
     system = Spacecraft()
     actuator = dataclasses.replace(
-        sensor,
+        common,
         # the network's inputs are (x, u): u starts at index n_states
         passthrough=tuple(range(system.n_states, system.n_states + system.n_inputs)),
         passthrough_scale=(INPUT_SCALE,) * system.n_inputs,
