@@ -163,6 +163,37 @@ def test_targets_take_the_median_over_seeds_and_compare_with_the_limit():
     assert not rep._met(None, "le", 1.0)
 
 
+def test_the_report_says_why_the_yaw_claim_fails_from_its_own_numbers():
+    def note(md, gd, at):
+        values = dict(md=md, gd=gd, md_peak_at_s=at, md_after_20s=md, gd_after_20s=gd)
+        claim = {"claim": "MD keeps the healthy yaw sensor channel near zero, GD drifts"}
+        claim.update(scenario="B", condition="clean", values=values, holds=False)
+        return "\n".join(rep._claim_notes({"claims": [claim]}))
+
+    below_limit_above_gd = note(0.9e-3, 0.2e-3, 53.2)
+    assert "not below GD's 0.20 mrad" in below_limit_above_gd
+    assert "above 2 mrad" not in below_limit_above_gd
+    assert "t = 53.20 s, 3.20 s after wheel 2's recovery" in below_limit_above_gd
+    start = note(3.2e-3, 4.3e-3, 5.0)
+    assert "above 2 mrad" in start and "not below" not in start and "the start" in start
+
+
+def test_the_yaw_note_explains_the_start_only_when_the_target_is_missed_there():
+    def tail(met, at):
+        values = {
+            "yaw_peak_after_5s": 3e-3,
+            "yaw_peak_after_5s_at_s": at,
+            "yaw_peak_after_20s": 1e-4,
+        }
+        row = {"target": "yaw_peak_after_5s", "clean_met": met, "what": "yaw", "rule": "le"}
+        metrics = {"target_values_per_run": {"B-md": values}, "targets": [row]}
+        return "\n".join(rep._target_notes(metrics))
+
+    assert "initial yaw error" in tail(False, 5.0)
+    assert "initial yaw error" not in tail(False, 30.0) and "t = 30.00 s" in tail(False, 30.0)
+    assert tail(True, 5.0) == ""
+
+
 def test_reproduce_writes_every_run_and_the_report(tmp_path):
     out = tmp_path / "demo"
     result = runner.invoke(

@@ -1028,7 +1028,10 @@ def _target_notes(metrics) -> list[str]:
     if not notes:
         return []
     head = "Where the targets are missed (Scenario B, MD, no noise):"
-    if "yaw_peak_after_5s_at_s" in v:
+    yaw_missed = any(
+        row["target"] == "yaw_peak_after_5s" and not row["clean_met"] for row in metrics["targets"]
+    )
+    if yaw_missed and v.get("yaw_peak_after_5s_at_s", np.inf) < FIRST_FAULT_S:
         tail = (
             "The healthy yaw sensor estimate stays within "
             f"{_num(v['yaw_peak_after_20s'], 1e3, '.2g')} mrad after 20 s: its peak is the "
@@ -1063,11 +1066,15 @@ def _claim_notes(metrics) -> list[str]:
             ]
             notes.append(f"- {where}: MD is not below GD on {' and '.join(bad)}.")
         else:
+            why = []
+            if not _below(v["md"], 2e-3 * (1 + 1e-12)):
+                why.append("above 2 mrad")
+            if not _below(v["md"], v["gd"]):
+                why.append(f"not below GD's {_num(v['gd'], 1e3, '.2f')} mrad")
             notes.append(
-                f"- {where}: MD's peak {_num(v['md'], 1e3, '.2f')} mrad is at t = "
-                f"{_num(v['md_peak_at_s'], 1, '.2f')} s, the observer's initial yaw error "
-                "(see above); "
-                f"after 20 s MD stays within {_num(v['md_after_20s'], 1e3, '.2f')} mrad while GD "
-                f"reaches {_num(v['gd_after_20s'], 1e3, '.2f')} mrad."
+                f"- {where}: MD's peak {_num(v['md'], 1e3, '.2f')} mrad, at "
+                f"{_after_event(v['md_peak_at_s'])}, is {' and '.join(why)}; "
+                f"after 20 s MD stays within {_num(v['md_after_20s'], 1e3, '.2f')} mrad and GD "
+                f"within {_num(v['gd_after_20s'], 1e3, '.2f')} mrad."
             )
     return (["Why a claim does not hold:", "", *notes, ""]) if notes else []
