@@ -30,6 +30,7 @@ from ._reproduce import (
     channels,
     decide,
     method_observer,
+    threshold_floor,
 )
 
 #: Metrics of a fault run, with their label and display scale, in summary order.
@@ -290,7 +291,7 @@ def campaign(
         ]
         if not peaks:
             raise DivergenceError(f"every calibration run of {m} diverged: no thresholds.")
-        floor = [DECISIONS["actuator_floor"]] * 4 + [0.0] * 3
+        floor = threshold_floor(Spacecraft())
         thresholds[m] = thresholds_from_peaks(
             np.asarray(peaks),
             false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],

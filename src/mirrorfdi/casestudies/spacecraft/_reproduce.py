@@ -33,6 +33,10 @@ DECISIONS = {
     "false_alarm_rate_per_run": 0.01,
     "margin": 1.2,  # thresholds = margin x the calibrated quantile of fault-free peaks
     "actuator_floor": 0.05,  # an effectiveness change inside the 0.05 band is not reported
+    # rad: nor a sensor estimate within 2 mrad, the band a healthy sensor's estimate is held
+    # to. Fault-free runs cannot size this part: the wheel faults leak into the sensor
+    # estimates at the mrad level, and without any fault those stay within microradians.
+    "sensor_floor": 2e-3,
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
 #: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
@@ -185,12 +189,19 @@ def _statistics(r):
     return fdi_statistics(r["eta_hat"], r["fs_hat"])
 
 
+def threshold_floor(system) -> np.ndarray:
+    """The least threshold of each channel (wheels, then sensors)."""
+    return np.array(
+        [DECISIONS["actuator_floor"]] * system.n_actuator_faults
+        + [DECISIONS["sensor_floor"]] * system.n_sensor_faults
+    )
+
+
 def calibrate(runs: list[dict], system):
     """Thresholds of one method from its fault-free runs."""
     from ...decisions import calibrate_thresholds
 
-    m = system.n_actuator_faults
-    floor = np.array([DECISIONS["actuator_floor"]] * m + [0.0] * system.n_sensor_faults)
+    floor = threshold_floor(system)
     return calibrate_thresholds(
         runs[0]["t"],
         np.stack([_statistics(r) for r in runs]),
@@ -786,7 +797,8 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         f"{d['arm_after_s']:g} s; threshold = {d['margin']:g} x the largest fault-free peak "
         f"of the dwell-filtered statistic (with {seeds} calibration runs a per-run "
         f"false-alarm rate of {d['false_alarm_rate_per_run']:g} cannot be resolved: the "
-        f"quantile is the largest peak), at least {d['actuator_floor']:g} on the wheels.",
+        f"quantile is the largest peak), at least {d['actuator_floor']:g} on the wheels "
+        f"and {d['sensor_floor'] * 1e3:g} mrad on the sensors.",
         "",
         "## Events (Scenario B, no noise)",
         "",
