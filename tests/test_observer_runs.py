@@ -74,6 +74,20 @@ def test_missing_rows_are_held_and_flagged(recorded):
     assert np.isfinite(np.asarray(run.fs_hat)).all()
 
 
+def test_the_warm_up_counts_from_the_first_sample_even_on_epoch_time(recorded):
+    """Telemetry stamped in Unix seconds: the weights are held for the warm-up after its
+    first sample, then adapt, and the run is not mistaken for a divergence (the warm-up's
+    end, 1.7e9 s, is a time, not an estimate)."""
+    observer, traj = recorded
+    warmup = sc.OBSERVER_DEFAULTS["warmup"]
+    assert observer.warmup == warmup
+    t = np.asarray(traj.t) - 18.0 + 1.7e9
+    run = observe_telemetry(SYSTEM, observer, t, traj.y, traj.u_cmd).raise_if_diverged()
+    wa = np.asarray(run.state.wa)
+    held = t < t[0] + warmup + 5e-4  # weights at these samples come only from held steps
+    assert not wa[held].any() and np.abs(wa[~held]).max() > 0
+
+
 def test_bad_telemetry_is_rejected_with_the_reason(recorded):
     observer, traj = recorded
     t, y, u = np.array(traj.t), np.array(traj.y), np.array(traj.u_cmd)

@@ -63,7 +63,10 @@ class ObserverRun(eqx.Module):
         estimate or a weight is non-finite or exceeds ``blowup``."""
         from .._core.errors import DivergenceError
 
-        leaves = [np.asarray(a).reshape(len(self.t), -1) for a in jax.tree.leaves(self.state)]
+        state = self.state
+        if hasattr(state, "adapt_from"):  # a time (telemetry may run on epoch seconds)
+            state = (state.x_hat, state.wa, state.ws)
+        leaves = [np.asarray(a).reshape(len(self.t), -1) for a in jax.tree.leaves(state)]
         values = np.concatenate(leaves, axis=1)
         bad = ~np.isfinite(values).all(1) | (np.abs(np.nan_to_num(values)) > blowup).any(1)
         if bad.any():
