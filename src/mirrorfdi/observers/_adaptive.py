@@ -25,6 +25,12 @@ class ObserverState(eqx.Module):
     ws: Float[Array, "n_features_s n_sensor_faults"]
     adapt_from: Float[Array, ""]
 
+    @property
+    def monitored(self):
+        """What diverges when the observer does: the estimate and the weights, not the time
+        stamp ``adapt_from`` (telemetry may run on epoch seconds)."""
+        return self.x_hat, self.wa, self.ws
+
 
 class AdaptiveObserver(AbstractObserver):
     r"""The observer with mirror-descent (or, with `Euclidean` maps, gradient) adaptation.

@@ -63,9 +63,8 @@ class ObserverRun(eqx.Module):
         estimate or a weight is non-finite or exceeds ``blowup``."""
         from .._core.errors import DivergenceError
 
-        state = self.state
-        if hasattr(state, "adapt_from"):  # a time (telemetry may run on epoch seconds)
-            state = (state.x_hat, state.wa, state.ws)
+        # an observer state may name the part that is an estimate (not, say, a time stamp)
+        state = getattr(self.state, "monitored", self.state)
         leaves = [np.asarray(a).reshape(len(self.t), -1) for a in jax.tree.leaves(state)]
         values = np.concatenate(leaves, axis=1)
         bad = ~np.isfinite(values).all(1) | (np.abs(np.nan_to_num(values)) > blowup).any(1)
