@@ -109,10 +109,10 @@ def test_warmup_keeps_the_initial_error_out_of_the_fault_estimates():
     """Fault-free, observer 5 mrad off in each angle. A constant attitude offset of the
     estimate and a constant sensor bias give nearly the same outputs, so weights adapting
     from the first sample take most of the offset as a sensor fault and keep the state
-    estimate off with it (measured: 3.3 mrad in both after 5 s). With the case study's
+    estimate off with it (measured: 4.2 mrad in both after 5 s). With the case study's
     warm-up (1 s = 5 time constants of the design, leaving exp(-5) of 5 mrad = 34 urad when
-    the weights start) the state converges first: measured fs_hat peak 3e-6 rad and attitude
-    error 1.1e-5 rad at 5 s; the bounds leave a factor of 3 to 5."""
+    the weights start) the state converges first: measured fs_hat peak 3.9e-6 rad and
+    attitude error 7.8e-6 rad at 5 s; the bounds leave a factor of 2.5 to 6."""
     from mirrorfdi.observers import from_trajectory
 
     system = sc.Spacecraft()
