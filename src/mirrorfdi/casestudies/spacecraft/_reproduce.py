@@ -24,6 +24,9 @@ NOISE_STD = 1e-4  # rad on attitude, rad/s on rates (SPEC 7)
 METHODS = ("md", "gd", "ekf", "ukf")
 #: Record every 10th 1 ms sample (100 Hz): what the decisions, metrics and figures use.
 SAVE_EVERY = 10
+#: rad: how near zero a healthy sensor's estimate is held (the yaw target and claim, and
+#: the least sensor threshold).
+HEALTHY_SENSOR_BAND = 2e-3
 #: One set of decision settings for every method and scenario.
 DECISIONS = {
     "eta_window_s": 4.0,  # sliding window of the effectiveness estimate
@@ -36,7 +39,7 @@ DECISIONS = {
     # rad: nor a sensor estimate within 2 mrad, the band a healthy sensor's estimate is held
     # to. Fault-free runs cannot size this part: the wheel faults leak into the sensor
     # estimates at the mrad level, and without any fault those stay within microradians.
-    "sensor_floor": 2e-3,
+    "sensor_floor": HEALTHY_SENSOR_BAND,
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
 #: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
@@ -359,7 +362,12 @@ TARGET_RULES = [
     ("healthy_wheel_alarms", "le", 0, "alarms on wheels 1 and 4"),
     ("fs_r_rmse_over_fault_rms", "le", 0.2, "roll sensor: RMSE / fault RMS over its window"),
     ("fs_p_rmse_over_fault_rms", "le", 0.2, "pitch sensor: RMSE / fault RMS over its window"),
-    ("yaw_peak_after_5s", "le", 2e-3, "healthy yaw sensor: peak |fs_hat| after 5 s (rad)"),
+    (
+        "yaw_peak_after_5s",
+        "le",
+        HEALTHY_SENSOR_BAND,
+        "healthy yaw sensor: peak |fs_hat| after 5 s (rad)",
+    ),
     ("alarms_before_first_fault", "le", 0, "alarms before the first fault (10 s)"),
     ("max_detection_delay_s", "le", 3.0, "largest detection delay over faulty channels (s)"),
     ("missed_detections", "le", 0, "missed fault windows"),
@@ -403,6 +411,10 @@ def _median(values):
 def _below(a, b) -> bool:
     """a < b, and false when either is missing (a claim cannot hold on no data)."""
     return a is not None and b is not None and bool(a < b)
+
+
+def _in_healthy_band(peak) -> bool:
+    return _below(peak, HEALTHY_SENSOR_BAND * (1 + 1e-12))  # the limit itself is inside
 
 
 def claims(table: dict) -> list[dict]:
@@ -461,7 +473,7 @@ def claims(table: dict) -> list[dict]:
                             "md_after_20s": md["yaw_sensor_peak_after_20s"],
                             "gd_after_20s": gd["yaw_sensor_peak_after_20s"],
                         },
-                        "holds": _below(md["yaw_sensor_peak_after_5s"], 2e-3 * (1 + 1e-12))
+                        "holds": _in_healthy_band(md["yaw_sensor_peak_after_5s"])
                         and _below(md["yaw_sensor_peak_after_5s"], gd["yaw_sensor_peak_after_5s"]),
                     }
                 )
@@ -1079,8 +1091,8 @@ def _claim_notes(metrics) -> list[str]:
             notes.append(f"- {where}: MD is not below GD on {' and '.join(bad)}.")
         else:
             why = []
-            if not _below(v["md"], 2e-3 * (1 + 1e-12)):
-                why.append("above 2 mrad")
+            if not _in_healthy_band(v["md"]):
+                why.append(f"above {HEALTHY_SENSOR_BAND * 1e3:g} mrad")
             if not _below(v["md"], v["gd"]):
                 why.append(f"not below GD's {_num(v['gd'], 1e3, '.2f')} mrad")
             notes.append(
