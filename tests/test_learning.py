@@ -91,6 +91,23 @@ def test_quick_training_lowers_the_validation_loss(trained):
         assert r.best_validation_loss < 0.8 * first, (target, r.history)
 
 
+def test_training_moves_the_network_not_its_coordinates(trained):
+    """The input normalisation and the passthrough scales are what the metadata says: the
+    optimiser trains the MLP and the last layer only (they once drifted under Adam)."""
+    data, results = trained
+    split = data.splits["train"]
+    z = np.concatenate([split["x_in"], split["u"]], axis=-1).reshape(-1, 10)
+    for target, r in results.items():
+        f = r.estimator.features
+        # the same float64 reductions as in training: equal to rounding
+        np.testing.assert_allclose(f.input_mean, z.mean(0), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(f.input_std, z.std(0), rtol=1e-12)
+        assert (np.asarray(f.input_std) > 0).all(), target
+    np.testing.assert_array_equal(
+        results["fa"].estimator.features.passthrough_scale, [sc.INPUT_SCALE] * 4
+    )
+
+
 def test_save_and_load_round_trip(trained, tmp_path):
     data, results = trained
     a, s = results["fa"].estimator, results["fs"].estimator

@@ -158,14 +158,27 @@ def train_estimator(
             return jnp.mean(jax.vmap(lambda p, y: _ridge_residual(p, y, config.ridge))(phi, f))
         return jnp.mean((phi @ model.w - f) ** 2)
 
+    # Only the MLP layers and the last layer are parameters. The input normalisation, the
+    # passthrough scales and the output transform are fixed coordinates: left trainable,
+    # Adam moves them too (an input "std" turned negative, the torques' scale drifted from
+    # the configured 0.01 N m), and the metadata would no longer describe the network.
+    trainable = jax.tree.map(lambda _: False, model)
+    trainable = eqx.tree_at(
+        lambda m: (m.features.layers, m.w),
+        trainable,
+        replace=(jax.tree.map(eqx.is_inexact_array, model.features.layers), True),
+    )
+    params, fixed = eqx.partition(model, trainable)
     optimiser = optax.adam(config.learning_rate)
-    opt_state = optimiser.init(eqx.filter(model, eqx.is_inexact_array))
+    opt_state = optimiser.init(params)
 
     @eqx.filter_jit
-    def step(model, opt_state, z, f):
-        loss, grads = eqx.filter_value_and_grad(loss_fn)(model, z, f)
-        updates, opt_state = optimiser.update(grads, opt_state, model)
-        return eqx.apply_updates(model, updates), opt_state, loss
+    def step(params, opt_state, z, f):
+        loss, grads = eqx.filter_value_and_grad(lambda p: loss_fn(eqx.combine(p, fixed), z, f))(
+            params
+        )
+        updates, opt_state = optimiser.update(grads, opt_state, params)
+        return eqx.apply_updates(params, updates), opt_state, loss
 
     @eqx.filter_jit
     def evaluate(model, z, f):
@@ -178,7 +191,8 @@ def train_estimator(
     rng = np.random.default_rng(config.seed)
     for i in range(1, config.max_steps + 1):
         idx = rng.integers(0, zt.shape[0], size=min(config.batch_segments, zt.shape[0]))
-        model, opt_state, _ = step(model, opt_state, zt_j[idx], ft_j[idx])
+        params, opt_state, _ = step(params, opt_state, zt_j[idx], ft_j[idx])
+        model = eqx.combine(params, fixed)
         if i % config.eval_every == 0 or i == config.max_steps:
             v = float(evaluate(model, zv_j, fv_j))
             if not np.isfinite(v):
