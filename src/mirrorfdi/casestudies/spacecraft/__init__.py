@@ -60,7 +60,7 @@ OBSERVER_RATE = 5.0  # 1/s, contraction rate of the LMI design
 INPUT_SCALE = 0.01  # N m, wheel torques in the features are u / INPUT_SCALE
 OBSERVER_DEFAULTS = {
     "gamma_a": 10.0,
-    "gamma_s": 200.0,
+    "gamma_s": 800.0,
     "sigma_a": 0.0,
     # 1/s: a constant yaw bias and a yaw offset give the same outputs; the leak settles the
     # split on the offset (docs/observers.md)
@@ -584,7 +584,7 @@ def training_setup(quick: bool = False):
     of the observer's errors. The actuator network passes the wheel torques through as
     features u / `INPUT_SCALE` (the exact basis of a loss of effectiveness, as in the fixed
     features) beside 12 learned ones at RMS 0.5; the sensor network's 12 learned features
-    sit at RMS 0.035 beside the constant, so that the online law moves them slowly
+    sit at RMS 0.01 beside the constant, so that the online law moves them slowly
     (docs/learning.md)."""
     from ...learning import DatasetSpec, TrainConfig
 
@@ -597,7 +597,7 @@ def training_setup(quick: bool = False):
         distribution=fault_distribution(),
     )
     common = TrainConfig(max_steps=400 if quick else 3000)
-    sensor = dataclasses.replace(common, learned_rms=0.035)
+    sensor = dataclasses.replace(common, learned_rms=0.01)
     system = Spacecraft()
     actuator = dataclasses.replace(
         common,
