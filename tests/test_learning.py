@@ -206,13 +206,13 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
 def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios():
     # 32 random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, the
     # observer settings chosen on other scenarios (seed 7). Measured: actuator-fault RMSE
-    # 1.397e-3 learned vs 1.414e-3 N m fixed; sensor-fault RMSE 0.574 vs 0.566 mrad. Both are
-    # ties run by run: actuators, learned better on 13 of 32 (both feature maps contain the
-    # exact basis (u / u_s, 1)); sensors, per-run ratio learned / fixed 1.012 +- 0.022 (mean
-    # +- standard error over the 17 runs with a sensor fault). So the actuator features are
+    # 1.366e-3 learned vs 1.413e-3 N m fixed (learned better on 20 of 32, per-run median
+    # ratio 0.98; both feature maps contain the exact basis (u / u_s, 1)); sensor-fault RMSE
+    # 0.240 vs 0.239 mrad, a tie: per-run ratio learned / fixed 1.009 +- 0.015 (mean +-
+    # standard error over the 17 runs with a sensor fault). So the actuator features are
     # held to "at least as accurate", and the sensor features, which do no better than the
     # constant feature once the observer's start transient is not learned (docs/learning.md),
-    # to within 5 %: two standard errors above a tie.
+    # to within 5 %: three standard errors above a tie.
     import learned_vs_fixed
 
     from mirrorfdi.systems import sample_scenarios

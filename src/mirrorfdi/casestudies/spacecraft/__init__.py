@@ -583,7 +583,7 @@ def training_setup(quick: bool = False):
     noise 1e-4 on every output, and network inputs perturbed by 2 mrad (mrad/s), the size
     of the observer's errors. The actuator network passes the wheel torques through as
     features u / `INPUT_SCALE` (the exact basis of a loss of effectiveness, as in the fixed
-    features) beside 12 learned ones at RMS 0.5; the sensor network's 12 learned features
+    features) beside 12 learned ones at RMS 0.2; the sensor network's 12 learned features
     sit at RMS 0.01 beside the constant, so that the online law moves them slowly
     (docs/learning.md)."""
     from ...learning import DatasetSpec, TrainConfig
@@ -604,7 +604,7 @@ def training_setup(quick: bool = False):
         # the network's inputs are (x, u): u starts at index n_states
         passthrough=tuple(range(system.n_states, system.n_states + system.n_inputs)),
         passthrough_scale=(INPUT_SCALE,) * system.n_inputs,
-        learned_rms=0.5,
+        learned_rms=0.2,
     )
     return spec, {"fa": actuator, "fs": sensor}
 
