@@ -49,6 +49,28 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
         CampaignStore(tmp_path, {"seed": 1, "runs": 5})
 
 
+def test_the_manifest_changes_with_the_observer_settings_and_the_weights(tmp_path, monkeypatch):
+    """A campaign resumed after new observer defaults or retrained estimators would mix rows
+    of two configurations: both are part of the settings that resuming must match."""
+    from mirrorfdi.casestudies.spacecraft._campaign import estimator_configuration
+
+    shipped = estimator_configuration()
+    assert shipped["observer"] == sc.OBSERVER_DEFAULTS
+    assert estimator_configuration() == shipped  # deterministic
+    monkeypatch.setitem(sc.OBSERVER_DEFAULTS, "gamma_s", 2 * sc.OBSERVER_DEFAULTS["gamma_s"])
+    assert estimator_configuration()["observer"] != shipped["observer"]
+    monkeypatch.undo()
+    other = tmp_path / "trained"
+    other.mkdir()
+    for name in ("actuator.eqx", "sensor.eqx", "metadata.json"):
+        (other / name).write_bytes((sc.TRAINED_DIR / name).read_bytes())
+    assert estimator_configuration(other)["estimators_sha256"] == shipped["estimators_sha256"]
+    weights = bytearray((other / "sensor.eqx").read_bytes())
+    weights[-1] ^= 0xFF  # one changed byte
+    (other / "sensor.eqx").write_bytes(bytes(weights))
+    assert estimator_configuration(other)["estimators_sha256"] != shipped["estimators_sha256"]
+
+
 def test_summary_quantiles_per_method_leave_out_missing_values():
     rows = [{"method": "md", "x": float(v)} for v in range(11)] + [
         {"method": "gd", "x": None},

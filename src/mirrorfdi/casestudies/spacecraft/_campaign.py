@@ -24,6 +24,7 @@ import pyarrow as pa
 from ..._core.errors import DivergenceError
 from ._reproduce import (
     DECISIONS,
+    KALMAN,
     METHODS,
     NOISE_STD,
     SAVE_EVERY,
@@ -225,6 +226,27 @@ def _fault_metrics(a, eta_hat, truth, threshold, scenario, model) -> dict:
     }
 
 
+def estimator_configuration(trained: Path | None = None) -> dict:
+    """What the methods' estimates depend on besides the campaign's options: the observer
+    settings, the Kalman filters' tuning and a SHA-256 of the trained estimators' weights.
+    Kept in ``campaign.json``, so that a campaign is not resumed, mixing rows, after any of
+    them changed (new defaults, retrained networks)."""
+    import hashlib
+
+    from . import OBSERVER_DEFAULTS, TRAINED_DIR
+
+    folder = Path(trained) if trained else TRAINED_DIR
+    digest = hashlib.sha256()
+    for name in ("actuator.eqx", "sensor.eqx"):
+        path = folder / name
+        digest.update(path.read_bytes() if path.exists() else b"missing")
+    return {
+        "observer": dict(OBSERVER_DEFAULTS),
+        "kalman": KALMAN,
+        "estimators_sha256": digest.hexdigest(),
+    }
+
+
 def campaign(
     out: Path,
     *,
@@ -266,6 +288,7 @@ def campaign(
         "mismatch": mismatch,
         "trained": str(trained) if trained else "shipped",
         "decisions": DECISIONS,
+        **estimator_configuration(trained),
     }
     from . import Spacecraft
 
