@@ -55,7 +55,7 @@ def test_the_manifest_changes_with_the_observer_settings_and_the_weights(tmp_pat
     from mirrorfdi.casestudies.spacecraft._campaign import estimator_configuration
 
     shipped = estimator_configuration()
-    assert shipped["observer"] == sc.OBSERVER_DEFAULTS
+    assert shipped["observer"] == {**sc.OBSERVER_DEFAULTS, "learned_overrides": {}}
     assert estimator_configuration() == shipped  # deterministic
     monkeypatch.setitem(sc.OBSERVER_DEFAULTS, "gamma_s", 2 * sc.OBSERVER_DEFAULTS["gamma_s"])
     assert estimator_configuration()["observer"] != shipped["observer"]

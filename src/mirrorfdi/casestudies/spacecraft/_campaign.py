@@ -233,7 +233,7 @@ def estimator_configuration(trained: Path | None = None) -> dict:
     them changed (new defaults, retrained networks)."""
     import hashlib
 
-    from . import OBSERVER_DEFAULTS, TRAINED_DIR
+    from . import LEARNED_OVERRIDES, OBSERVER_DEFAULTS, TRAINED_DIR
 
     folder = Path(trained) if trained else TRAINED_DIR
     digest = hashlib.sha256()
@@ -241,7 +241,7 @@ def estimator_configuration(trained: Path | None = None) -> dict:
         path = folder / name
         digest.update(path.read_bytes() if path.exists() else b"missing")
     return {
-        "observer": dict(OBSERVER_DEFAULTS),
+        "observer": {**OBSERVER_DEFAULTS, "learned_overrides": dict(LEARNED_OVERRIDES)},
         "kalman": KALMAN,
         "estimators_sha256": digest.hexdigest(),
     }
