@@ -8,7 +8,9 @@ of the `observer` benchmark section, and, in tests/test_numpy_observer.py, as an
 answer the JAX co-simulation must reproduce.
 
 The observer (state estimate x_hat, weights W_a, W_s, fixed features phi_a = (u / u_s, 1)
-and phi_s = (1), or the learned features of the case study, `NumpyMLP`):
+and phi_s = (1), or the learned features of the case study, `NumpyMLP`; the actuator
+features times the constant vector of `Rescaled` where the observer has one, as the case
+study's has for its bias feature):
 
     fa_hat = W_a^T phi_a,   fs_hat = W_s^T phi_s,   r = y - (x_hat + E fs_hat),
     x_hat' = f(x_hat) + g(x_hat) (u + fa_hat) + L r,
@@ -61,8 +63,9 @@ def _map_columns(mirror_map, n_channels):
 
 class NumpyObserver:
     """The adaptive observer of the spacecraft, with parameters read from ``observer`` (an
-    `AdaptiveObserver` with `InputAndBias` actuator and `Constant` sensor features, as built
-    by `mirrorfdi.casestudies.spacecraft.observer`).
+    `AdaptiveObserver` with `InputAndBias` actuator and `Constant` sensor features, or
+    learned ones, the actuator features possibly `Rescaled`, as built by
+    `mirrorfdi.casestudies.spacecraft.observer`).
 
     The two weight matrices are held as the columns of one (5 x 7) matrix W = [W_a | W_s],
     W_s (1 x 3) in row 0 of the last three columns and zeros below it: the law and the
@@ -72,6 +75,9 @@ class NumpyObserver:
 
     def __init__(self, observer):
         features_a, features_s = observer.actuator_features, observer.sensor_features
+        # `Rescaled` actuator features: the wrapped map's features times a constant vector
+        self.scale_a = np.asarray(getattr(features_a, "scale", 1.0), dtype=float)
+        features_a = getattr(features_a, "features", features_a)
         names = (type(features_a).__name__, type(features_s).__name__)
         if names == ("LearnedFeatures", "LearnedFeatures"):
             self.learned = True
@@ -149,9 +155,9 @@ class NumpyObserver:
         """(phi_a, phi_s, features, column_scale): ``features`` (rows x 7) holds each column's
         feature vector (zero-padded), ``column_scale`` its normalisation."""
         if self.learned:
-            phi_a, phi_s = self.phi_a(x_hat, u), self.phi_s(x_hat, u)
+            phi_a, phi_s = self.scale_a * self.phi_a(x_hat, u), self.phi_s(x_hat, u)
         else:
-            phi_a, phi_s = np.append(u / self.input_scale, 1.0), np.ones(1)
+            phi_a, phi_s = self.scale_a * np.append(u / self.input_scale, 1.0), np.ones(1)
         features = np.zeros((self.rows, self.cols))
         features[: self.n_a, :N_INPUTS] = phi_a[:, None]
         features[: self.n_s, N_INPUTS:] = phi_s[:, None]

@@ -17,7 +17,12 @@ from rich.table import Table  # noqa: E402
 
 import mirrorfdi.casestudies.spacecraft as sc  # noqa: E402
 from mirrorfdi.decisions import effectiveness  # noqa: E402
-from mirrorfdi.observers import AdaptiveObserver, InputAndBias, from_trajectory  # noqa: E402
+from mirrorfdi.observers import (  # noqa: E402
+    AdaptiveObserver,
+    InputAndBias,
+    Rescaled,
+    from_trajectory,
+)
 
 
 def measure(name, law, normalisation, input_scale):
@@ -25,7 +30,9 @@ def measure(name, law, normalisation, input_scale):
     observer = sc.observer(system, law, normalisation=normalisation)
     if input_scale != sc.INPUT_SCALE:
         fields = {f: getattr(observer, f) for f in AdaptiveObserver.__dataclass_fields__}
-        fields["actuator_features"] = InputAndBias(4, input_scale=input_scale)
+        phi = InputAndBias(4, input_scale=input_scale)
+        scale = getattr(observer.actuator_features, "scale", None)  # the bias feature's
+        fields["actuator_features"] = phi if scale is None else Rescaled(phi, scale)
         observer = AdaptiveObserver(**fields)
     traj = sc.run_scenario(name, observer=observer, save_every=10).trajectory
     run = from_trajectory(system, observer, traj).raise_if_diverged()

@@ -1,12 +1,14 @@
 """The adaptive observer, co-simulated in the closed loop through the simulator's slot."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mirrorfdi import ConfigurationError
 from mirrorfdi.adaptation import ElasticNet
 from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.observers import AdaptiveObserver, Constant, InputAndBias
+from mirrorfdi.observers import AdaptiveObserver, Constant, InputAndBias, Rescaled
 from mirrorfdi.simulation import simulate
 
 GAIN = np.block([[5 * np.eye(3), np.eye(3)], [np.zeros((3, 3)), 5 * np.eye(3)]])
@@ -137,6 +139,69 @@ def test_warmup_must_be_a_time_of_at_least_zero():
     for bad in (-1.0, float("nan"), [1.0, 2.0]):
         with pytest.raises(ValueError, match="warmup"):
             sc.observer(sc.Spacecraft(), "md", warmup=bad)
+
+
+def test_rescaling_every_feature_by_k_is_gradient_descent_k_squared_faster():
+    """Features k phi span what phi spans, with weights w / k; the raw gradient law moves
+    them at gamma k phi z, i.e. w at gamma k^2 phi z. So Rescaled(phi, k 1) with gamma
+    equals phi with k^2 gamma, estimate for estimate (to rounding: the two integrate the
+    same ODE in different coordinates)."""
+    system = sc.Spacecraft()
+    x0 = sc.initial_state(system)
+    k = 1.7
+    runs = []
+    for features, gamma in (
+        (Rescaled(InputAndBias(4, 0.01), np.full(5, k)), 3.0),
+        (InputAndBias(4, 0.01), 3.0 * k**2),
+    ):
+        observer = AdaptiveObserver(
+            gain=GAIN,
+            actuator_features=features,
+            sensor_features=Constant(),
+            gamma_a=gamma * jnp.ones(4),
+            gamma_s=jnp.ones(3),
+            x_hat0=x0,
+        )
+        traj = simulate(
+            system,
+            sc.AttitudePD(system),
+            sc.scenario("A"),
+            x0,
+            dt=1e-3,
+            n_steps=15000,
+            observer=observer,
+            save_every=100,
+        )
+        u = traj.u_cmd
+        phi = jax.vmap(features)(traj.observer.x_hat, u)
+        runs.append(
+            (
+                np.einsum("nf,nfa->na", np.asarray(phi), np.asarray(traj.observer.wa)),
+                np.asarray(traj.observer.x_hat),
+            )
+        )
+    (fa1, x1), (fa2, x2) = runs
+    assert np.abs(fa1).max() > 1e-3  # wheel 3 is faulty from 10 s: the weights moved
+    np.testing.assert_allclose(fa1, fa2, rtol=0, atol=1e-12 * np.abs(fa2).max())
+    np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-12)
+
+
+def test_rescaled_refuses_a_scale_of_the_wrong_size_or_sign():
+    with pytest.raises(ConfigurationError, match=r"shape \(5,\)"):
+        Rescaled(InputAndBias(4), np.ones(4))
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ConfigurationError, match="positive"):
+            Rescaled(InputAndBias(4), np.r_[np.ones(4), bad])
+
+
+def test_case_study_bias_feature_sets_the_constant_of_both_feature_maps():
+    system = sc.Spacecraft()
+    x, u = sc.initial_state(system), jnp.asarray([1e-3, -2e-3, 3e-3, 4e-3])
+    for features in sc.FEATURES:
+        plain = sc.observer(system, "md", features, bias_feature=1.0).actuator_features(x, u)
+        scaled = sc.observer(system, "md", features, bias_feature=2.5).actuator_features(x, u)
+        np.testing.assert_array_equal(scaled, plain.at[-1].multiply(2.5))
+        assert plain[-1] == 1.0
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ from ._contraction import design_observer_gain as design_observer_gain
 from ._features import AbstractFeatures as AbstractFeatures
 from ._features import Constant as Constant
 from ._features import InputAndBias as InputAndBias
+from ._features import Rescaled as Rescaled
 from ._kalman import AugmentedEKF as AugmentedEKF
 from ._kalman import AugmentedUKF as AugmentedUKF
 from ._kalman import KalmanState as KalmanState

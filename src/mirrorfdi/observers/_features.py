@@ -6,6 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._core.errors import ConfigurationError
 from .._core.types import Input, State
 
 
@@ -48,3 +49,32 @@ class Constant(AbstractFeatures):
     def __call__(self, x_hat: State, u: Input) -> Float[Array, " 1"]:
         del u
         return jnp.ones(1, dtype=x_hat.dtype)
+
+
+class Rescaled(AbstractFeatures):
+    r"""$\phi' = s \odot \phi$: another map's features, each times a positive constant $s_k$.
+
+    The span is the same, so any last layer of ``features`` has its twin here (weights
+    $w_k / s_k$) and every least-squares fit is unchanged. What changes is the online law:
+    a weight moves at a rate proportional to its feature's square, so $s_k$ sets how fast
+    weight $k$ takes up a fault relative to the others (e.g. a constant bias feature against
+    the input features). It also enters the normalisation $1 + \|\phi\|^2 / c^2$.
+    """
+
+    features: AbstractFeatures
+    scale: Float[Array, " n_features"]
+    n_features: int = eqx.field(static=True)
+
+    def __init__(self, features: AbstractFeatures, scale):
+        scale = jnp.asarray(scale, dtype=float)
+        if scale.shape != (features.n_features,):
+            raise ConfigurationError(
+                f"scale needs one value per feature, shape ({features.n_features},); "
+                f"got shape {scale.shape}."
+            )
+        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
+            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
+        self.features, self.scale, self.n_features = features, scale, features.n_features
+
+    def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
+        return self.scale * self.features(x_hat, u)

@@ -60,6 +60,10 @@ OBSERVER_RATE = 5.0  # 1/s, contraction rate of the LMI design
 INPUT_SCALE = 0.01  # N m, wheel torques in the features are u / INPUT_SCALE
 OBSERVER_DEFAULTS = {
     "gamma_a": 10.0,
+    # value of the actuator features' constant (bias) feature: its weight adapts 4x faster
+    # than at 1, which took the actuator RMSE on the tuning scenarios from 1.26 to 1.03 mN m
+    # (docs/observers.md)
+    "bias_feature": 2.0,
     "gamma_s": 800.0,
     "sigma_a": 0.0,
     # 1/s: a constant yaw bias and a yaw offset give the same outputs; the leak settles the
@@ -403,12 +407,14 @@ def observer(
     trained: Path | None = None,
     **overrides,
 ):
-    r"""The case study's adaptive observer with fixed features.
+    r"""The case study's adaptive observer.
 
-    ``features="fixed"``: actuators $\phi_a = (u / u_s, 1)$ with $u_s$ = `INPUT_SCALE`,
+    ``features="fixed"``: actuators $\phi_a = (u / u_s, b)$ with $u_s$ = `INPUT_SCALE`,
     sensors $\phi_s = 1$; ``"learned"``: the trained networks' features from ``trained``
     (default: the estimators shipped in `TRAINED_DIR`), with their trained last layer as
-    the prior when the training mode gives one.
+    the prior when the training mode gives one, and the actuator network's constant
+    feature set to $b$ too. $b$ is ``bias_feature`` (`Rescaled`: the same span, the bias
+    weights adapting $b^2$ times as fast as with 1).
     ``law`` ``"md"`` adapts with the elastic-net mirror map (``alpha``, ``beta``, ``eps``,
     $\xi = 1$), ``"gd"`` with the Euclidean map; gains, sigma-modification and the
     normalisation constant are `OBSERVER_DEFAULTS` unless overridden (``rate`` picks the
@@ -417,7 +423,7 @@ def observer(
     import numpy as np
 
     from ...adaptation import ElasticNet
-    from ...observers import AdaptiveObserver, Constant, InputAndBias
+    from ...observers import AdaptiveObserver, Constant, InputAndBias, Rescaled
 
     system = Spacecraft() if system is None else system
     if system.wheel_momentum or system.n_outputs != 6:
@@ -456,6 +462,9 @@ def observer(
         est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, system)
         phi_a, phi_s = est_a.features, est_s.features
         wa0, ws0 = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
+    if p["bias_feature"] != 1.0:  # both feature maps end with their constant
+        phi_a = Rescaled(phi_a, jnp.ones(phi_a.n_features).at[-1].set(p["bias_feature"]))
+        wa0 = None if wa0 is None else wa0.at[-1].divide(p["bias_feature"])
     return AdaptiveObserver(
         gain=design.gain,
         metric=design.metric,
