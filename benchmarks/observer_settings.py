@@ -1,10 +1,11 @@
 """The measurements behind the case-study observer's defaults (docs/observers.md).
 
-For each scenario, law and normalisation (raw, c = 1), and three feature scales, the
-co-simulated observer's accuracy: mean |eta_hat - eta| over the fault windows of wheels 2
-and 3 and over the healthy wheels (10-55 s), the sensor-fault RMSE over the roll and pitch
-windows, the peak yaw (healthy) sensor estimate after 10 s, and the attitude-estimate RMSE
-after 5 s. Run: .venv/bin/python benchmarks/observer_settings.py
+For each scenario, law and normalisation (raw at the default gamma_a, c = 1 at gamma_a
+10), and three feature scales, the co-simulated observer's accuracy: mean |eta_hat - eta|
+over the fault windows of wheels 2 and 3 and over the healthy wheels (10-55 s), the
+sensor-fault RMSE over the roll and pitch windows, the peak yaw (healthy) sensor estimate
+after 10 s, and the attitude-estimate RMSE after 5 s.
+Run: .venv/bin/python benchmarks/observer_settings.py
 """
 
 import jax
@@ -24,10 +25,14 @@ from mirrorfdi.observers import (  # noqa: E402
     from_trajectory,
 )
 
+#: Each law at its own actuator gain: the raw law's default, and the normalised law's best
+#: on the tuning scenarios (docs/observers.md).
+GAMMA_A = {None: sc.OBSERVER_DEFAULTS["gamma_a"], 1.0: 10.0}
+
 
 def measure(name, law, normalisation, input_scale):
     system = sc.Spacecraft()
-    observer = sc.observer(system, law, normalisation=normalisation)
+    observer = sc.observer(system, law, normalisation=normalisation, gamma_a=GAMMA_A[normalisation])
     if input_scale != sc.INPUT_SCALE:
         fields = {f: getattr(observer, f) for f in AdaptiveObserver.__dataclass_fields__}
         phi = InputAndBias(4, input_scale=input_scale)

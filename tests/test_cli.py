@@ -216,10 +216,11 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
     with np.load(off / "estimates.npz") as f:
         replay = dict(f)
     # Not bit for bit: `simulate` compiles the plant without the observer, and XLA's fusion
-    # changes the last bits of y; the stiff onset of the MD law amplifies those 1e-16 to
-    # about 1e-10 rad over 12 s (measured 7e-11), still far below any physical scale.
+    # changes the last bits of y; the stiff onset of the MD law amplifies those 1e-16 over
+    # 12 s (measured: 7e-11 with the normalised law; 1.4e-9 N m in fa_hat with the raw law,
+    # 1e-6 of the wheel-3 fault estimate there), still far below any physical scale.
     for name in ("x_hat", "fa_hat", "fs_hat"):
-        np.testing.assert_allclose(replay[name], est[name], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(replay[name], est[name], rtol=0, atol=1e-8)
     # eta_hat divides by the window's input energy, tiny in the first samples
     np.testing.assert_allclose(replay["eta_hat"], est["eta_hat"], rtol=0, atol=1e-6)
     offline = json.loads((off / "metrics.json").read_text())

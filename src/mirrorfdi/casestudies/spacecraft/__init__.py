@@ -59,7 +59,9 @@ SCENARIOS = ("nominal", "A", "B")
 OBSERVER_RATE = 5.0  # 1/s, contraction rate of the LMI design
 INPUT_SCALE = 0.01  # N m, wheel torques in the features are u / INPUT_SCALE
 OBSERVER_DEFAULTS = {
-    "gamma_a": 10.0,
+    # with the raw law (normalisation None), 3 of {2, 3, 5, 10}: within 2 % of the best
+    # actuator RMSE (2) on the tuning scenarios, with 12 % lower sensor RMSE
+    "gamma_a": 3.0,
     # value of the actuator features' constant (bias) feature: its weight adapts 4x faster
     # than at 1, which took the actuator RMSE on the tuning scenarios from 1.26 to 1.03 mN m
     # (docs/observers.md)
@@ -69,7 +71,10 @@ OBSERVER_DEFAULTS = {
     # 1/s: a constant yaw bias and a yaw offset give the same outputs; the leak settles the
     # split on the offset (docs/observers.md)
     "sigma_s": 0.1,
-    "normalisation": 1.0,
+    # the raw law: on the tuning scenarios, with the warm-up, the faster sensor law and the
+    # bias feature, it beat the normalised one (c = 1) on the sensor faults by 41 % and on
+    # the actuator faults by 4 % (docs/observers.md)
+    "normalisation": None,
     "alpha": 1e-2,
     "beta": 1.0,
     "eps": 1e-8,
@@ -78,8 +83,8 @@ OBSERVER_DEFAULTS = {
     # the observer's initial attitude error (a yaw offset and a yaw-sensor bias look alike)
     "warmup": 5.0 / OBSERVER_RATE,
 }
-#: Settings that differ with the learned features: none. gamma_a = 10 was the best of
-#: {10, 15} for them too, on tuning scenarios apart from the held-out ones (docs/learning.md).
+#: Settings that differ with the learned features: none (the tuning scenarios, apart from
+#: the held-out ones, gave the same choices for both feature maps; docs/learning.md).
 LEARNED_OVERRIDES: dict = {}
 LAWS = ("md", "gd")
 FEATURES = ("learned", "fixed")
