@@ -63,8 +63,8 @@ OBSERVER_DEFAULTS = {
     # actuator RMSE (2) on the tuning scenarios, with 12 % lower sensor RMSE
     "gamma_a": 3.0,
     # value of the actuator features' constant (bias) feature: its weight adapts 4x faster
-    # than at 1, which took the actuator RMSE on the tuning scenarios from 1.26 to 1.03 mN m
-    # (docs/observers.md)
+    # than at 1, which took the RMSE on the tuning scenarios from 1.09 to 0.99 mN m on the
+    # actuators and from 0.102 to 0.086 mrad on the sensors (raw law; docs/observers.md)
     "bias_feature": 2.0,
     "gamma_s": 800.0,
     "sigma_a": 0.0,
