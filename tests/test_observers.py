@@ -111,10 +111,10 @@ def test_warmup_keeps_the_initial_error_out_of_the_fault_estimates():
     """Fault-free, observer 5 mrad off in each angle. A constant attitude offset of the
     estimate and a constant sensor bias give nearly the same outputs, so weights adapting
     from the first sample take most of the offset as a sensor fault and keep the state
-    estimate off with it (measured: 4.8 mrad in both after 5 s). With the case study's
+    estimate off with it (measured: 4.9 mrad in both after 5 s). With the case study's
     warm-up (1 s = 5 time constants of the design) the state converges first and the
     weights can only learn what is left when they start, exp(-5) of 5 mrad = 34 urad
-    (measured 35 urad at 1 s): measured fs_hat peak 1.1e-5 rad and attitude error 1.3e-5 rad
+    (measured 35 urad at 1 s): measured fs_hat peak 1.5e-5 rad and attitude error 1.7e-5 rad
     at 5 s, and both are held below that leftover."""
     from mirrorfdi.observers import from_trajectory
 
