@@ -27,8 +27,6 @@ def _observer(x_hat0, gamma_s=1.0, actuator_map=None):
 
 
 def test_exact_model_without_faults_tracks_within_half_a_sample():
-    import jax
-
     system = sc.Spacecraft()
     x0 = sc.initial_state(system)
     for mm in (None, ElasticNet(alpha=0.1, beta=1.0, eps=1e-4, xi=np.ones(4))):
