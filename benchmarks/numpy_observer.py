@@ -121,6 +121,13 @@ class NumpyObserver:
         zeros = np.zeros
         self.wa0 = zeros((self.n_a, N_INPUTS)) if observer.wa0 is None else np.asarray(observer.wa0)
         self.ws0 = zeros((self.n_s, N_SENSOR)) if observer.ws0 is None else np.asarray(observer.ws0)
+        # structural zeros of W_a (`actuator_mask`), padded with ones: the gradient step is
+        # masked, and with the masked weights at zero so is the inverse Hessian's output
+        self.mask = np.ones((self.rows, self.cols))
+        if getattr(observer, "actuator_mask", None) is not None:
+            self.mask[: self.n_a, :N_INPUTS] = np.asarray(observer.actuator_mask)
+        if getattr(observer, "sensor_mask", None) is not None:
+            raise TypeError("the NumPy observer has no sensor mask.")
 
     def init(self):
         """The flat joint state at the first sample: x_hat0 and the initial weights."""
@@ -161,6 +168,7 @@ class NumpyObserver:
         features = np.zeros((self.rows, self.cols))
         features[: self.n_a, :N_INPUTS] = phi_a[:, None]
         features[: self.n_s, N_INPUTS:] = phi_s[:, None]
+        features *= self.mask
         if self.c2 is None:
             column_scale = 1.0
         else:

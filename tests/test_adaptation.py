@@ -47,6 +47,43 @@ def test_bregman_divergence_is_nonnegative_and_zero_on_the_diagonal(a, b, alpha,
             assert d > 0
 
 
+@settings(deadline=None, max_examples=60)
+@given(
+    w=columns,
+    phi=hnp.arrays(np.float64, 5, elements=st.floats(-3, 3)),
+    e=hnp.arrays(np.float64, 2, elements=st.floats(-3, 3)),
+    mask=hnp.arrays(np.bool_, (5, 2)),
+    **params,
+)
+def test_masked_law_is_mirror_descent_on_the_unmasked_weights(
+    w, phi, e, mask, alpha, beta, eps, xi
+):
+    """Holding the masked weights at zero, column j's potential is a function of its kept
+    weights w_S alone, with Hessian K_j[S, S]; mirror descent on it moves w_S at
+    K_j[S, S]^{-1} (gamma_j phi_S e_j) - sigma w_S (a dense solve here) and the rest not at
+    all."""
+    w = np.where(mask, w, 0.0)
+    mm = ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 2 * xi])
+    gamma, sigma = np.array([1.5, 0.5]), 0.2
+    got = np.asarray(
+        weight_rate(
+            mm,
+            jnp.asarray(w),
+            jnp.asarray(phi),
+            jnp.asarray(e),
+            gamma=gamma,
+            sigma=sigma,
+            mask=jnp.asarray(mask),
+        )
+    )
+    assert np.all(got[~mask] == 0.0)  # exactly: the masked weights never leave zero
+    for j in range(2):
+        keep = mask[:, j]
+        k = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))[np.ix_(keep, keep)]
+        want = np.linalg.solve(k, gamma[j] * phi[keep] * e[j]) - sigma * w[keep, j]
+        np.testing.assert_allclose(got[keep, j], want, rtol=1e-9, atol=1e-12)
+
+
 def test_gradient_matches_autodiff():
     mm = ElasticNet(alpha=0.7, beta=1.3, eps=1e-2, xi=[1.0, 3.0])
     w = jnp.asarray(np.random.default_rng(0).normal(size=(4, 2)))

@@ -1,11 +1,12 @@
 """The adaptive observer, co-simulated in the closed loop through the simulator's slot."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mirrorfdi import ConfigurationError
+from mirrorfdi import ConfigurationError, ShapeError
 from mirrorfdi.adaptation import ElasticNet
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.observers import AdaptiveObserver, Constant, InputAndBias, Rescaled
@@ -200,6 +201,76 @@ def test_case_study_bias_feature_sets_the_constant_of_both_feature_maps():
         scaled = sc.observer(system, "md", features, bias_feature=2.5).actuator_features(x, u)
         np.testing.assert_array_equal(scaled, plain.at[-1].multiply(2.5))
         assert plain[-1] == 1.0
+
+
+def test_masked_weights_stay_zero_in_the_closed_loop_and_an_all_ones_mask_changes_nothing():
+    """Scenario A with wheel 3 faulty from 10 s: with the case study's own-torque mask every
+    masked weight of W_a is exactly zero after 15 s of adaptation while the kept ones move;
+    a mask of ones is the unmasked law (to rounding: 1 * v is v, but XLA fuses the two
+    programs differently and the last bits differ, 1 ulp after 1 s)."""
+    system = sc.Spacecraft()
+    x0 = sc.initial_state(system)
+    masked = sc.observer(system, "md", "fixed")
+    mask = np.asarray(masked.actuator_mask)
+    np.testing.assert_array_equal(mask, np.vstack([np.eye(4), np.ones((1, 4))]))
+    runs = {}
+    for name, observer in (
+        ("masked", masked),
+        ("ones", sc.observer(system, "md", "fixed", own_torque_only=False)),
+        ("none", sc.observer(system, "md", "fixed", own_torque_only=False)),
+    ):
+        if name == "ones":
+            observer = eqx.tree_at(
+                lambda o: o.actuator_mask, observer, jnp.ones((5, 4)), is_leaf=lambda v: v is None
+            )
+        traj = simulate(
+            system,
+            sc.AttitudePD(system),
+            sc.scenario("A"),
+            x0,
+            dt=1e-3,
+            n_steps=15000,
+            observer=observer,
+            save_every=500,
+        )
+        runs[name] = np.asarray(traj.observer.wa)
+    wa = runs["masked"]
+    assert np.all(wa[:, mask == 0] == 0.0)
+    assert np.abs(wa[-1][mask == 1]).max() > 1e-4  # wheel 3: 2.6e-4 on its bias feature
+    scale = np.abs(runs["none"]).max()
+    np.testing.assert_allclose(runs["ones"], runs["none"], rtol=0, atol=1e-12 * scale)
+
+
+def test_masks_are_checked_against_the_features_and_the_prior():
+    def build(mask, wa0=None):
+        return AdaptiveObserver(
+            gain=GAIN,
+            actuator_features=InputAndBias(4),
+            sensor_features=Constant(),
+            gamma_a=jnp.ones(4),
+            gamma_s=jnp.ones(3),
+            x_hat0=jnp.zeros(6),
+            actuator_mask=mask,
+            wa0=wa0,
+        )
+
+    system = sc.Spacecraft()
+    with pytest.raises(ValueError, match="0 and 1"):
+        build(np.full((5, 4), 0.5))
+    with pytest.raises(ShapeError, match=r"actuator_mask must have shape \(5, 4\)"):
+        build(np.ones((4, 4))).init(system, 0.0)
+    with pytest.raises(ConfigurationError, match="prior is nonzero"):
+        build(np.vstack([np.eye(4), np.ones((1, 4))]), wa0=np.ones((5, 4))).init(system, 0.0)
+
+
+def test_own_torque_mask_keeps_each_wheels_torque_and_every_learned_feature():
+    observer = sc.observer(sc.Spacecraft(), "md", "learned")
+    features = observer.actuator_features.features  # inside Rescaled (the bias feature)
+    mask = np.asarray(observer.actuator_mask)
+    n_pass = len(features.passthrough)
+    assert [k - 6 for k in features.passthrough] == [0, 1, 2, 3]  # (x, u): u_1..u_4
+    np.testing.assert_array_equal(mask[:n_pass], np.eye(4))
+    assert mask.shape == (features.n_features, 4) and np.all(mask[n_pass:] == 1.0)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,13 @@ with $K_j = \nabla^2\psi$ of the mirror map (the identity for gradient descent).
 the descent direction of $\tfrac12\|r\|^2$ (SPEC section 4): the paper prints it with a minus,
 which in the scalar case $\dot x = u + f_a$, $y = x$ gives $s^2 + Ls - \gamma L = 0$, an
 unstable loop. ``normalisation=None`` is the raw law ($c = \infty$).
+
+A ``mask`` $P$ (0 or 1 per weight) gives the law structural zeros: it is mirror descent on
+the subspace $\{W : W = P \odot W\}$, $\dot W = P \odot K^{-1}(P \odot \gamma\phi e^T)
+- \sigma W$. For a $W$ in that subspace both maps here keep the rate in it without the
+outer $P$ ($K_j^{-1}v = (v + c\,w_j)/a$ for the elastic net), which is why the masked law is
+the restricted one and not merely a projection; the outer $P$ makes the zeros exact for any
+map.
 """
 
 import jax.numpy as jnp
@@ -26,11 +33,18 @@ def weight_rate(
     gamma: Float[Array, " n_channels"],
     sigma=0.0,
     normalisation=None,
+    mask: Float[Array, "n_features n_channels"] | None = None,
 ) -> Weights:
     r"""$\dot W$ of the law above; ``gamma`` per channel, ``sigma`` the sigma-modification,
-    ``normalisation`` the constant $c$ of the normalised variant (or ``None``)."""
+    ``normalisation`` the constant $c$ of the normalised variant (or ``None``), ``mask``
+    the weights that adapt (1) and those held at zero (0), or ``None`` for all adapting.
+    With a mask, ``w`` must be zero where the mask is."""
     gradient_step = phi[:, None] * (jnp.asarray(gamma, dtype=w.dtype) * error)[None, :]
+    if mask is not None:
+        gradient_step = mask * gradient_step
     rate = mirror_map.inverse_hessian_vector_product(w, gradient_step)
+    if mask is not None:
+        rate = mask * rate
     if normalisation is not None:
         rate = rate / (1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2)
     return rate - sigma * w

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._core.errors import ShapeError
+from .._core.errors import ConfigurationError, ShapeError
 from ..adaptation import AbstractMirrorMap, Euclidean, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
@@ -38,6 +38,10 @@ class AdaptiveObserver(AbstractObserver):
     ``gain`` L (n_states, n_outputs) and ``metric`` M (n_states, n_states) come from the
     contraction design (or any stabilising choice); ``gamma_*`` are per-channel rates;
     ``wa0``, ``ws0`` a trained prior for the last layers (zero when ``None``).
+    ``actuator_mask``, ``sensor_mask`` (n_features, n_channels; 0 or 1, ``None`` for all 1)
+    are structural zeros of $W_a$, $W_s$: where a mask is 0 the weight is zero and stays
+    zero (`weight_rate`), so channel $j$'s estimate uses only the features its column of
+    the mask keeps; a prior must be zero there too.
     ``substeps`` RK4 steps integrate each sample interval: the elastic-net law is stiff where
     a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
     $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
@@ -64,6 +68,8 @@ class AdaptiveObserver(AbstractObserver):
     normalisation: Float[Array, ""] | None
     wa0: Float[Array, "n_features_a n_actuator_faults"] | None
     ws0: Float[Array, "n_features_s n_sensor_faults"] | None
+    actuator_mask: Float[Array, "n_features_a n_actuator_faults"] | None
+    sensor_mask: Float[Array, "n_features_s n_sensor_faults"] | None
     warmup: Float[Array, ""]
     substeps: int = eqx.field(static=True)
 
@@ -84,6 +90,8 @@ class AdaptiveObserver(AbstractObserver):
         normalisation=None,
         wa0=None,
         ws0=None,
+        actuator_mask=None,
+        sensor_mask=None,
         substeps: int = 1,
         warmup=0.0,
     ):
@@ -101,6 +109,8 @@ class AdaptiveObserver(AbstractObserver):
         self.normalisation = None if normalisation is None else jnp.asarray(normalisation, float)
         self.wa0 = None if wa0 is None else jnp.asarray(wa0, dtype=float)
         self.ws0 = None if ws0 is None else jnp.asarray(ws0, dtype=float)
+        self.actuator_mask = _mask("actuator_mask", actuator_mask)
+        self.sensor_mask = _mask("sensor_mask", sensor_mask)
         if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
             raise ValueError(f"substeps must be a positive int, got {substeps!r}.")
         self.substeps = substeps
@@ -114,6 +124,20 @@ class AdaptiveObserver(AbstractObserver):
         for name, w, shape in (("wa0", self.wa0, wa_shape), ("ws0", self.ws0, ws_shape)):
             if w is not None and w.shape != shape:
                 raise ShapeError(f"{name} must have shape {shape}, got {w.shape}.")
+        for name, mask, prior, shape in (
+            ("actuator_mask", self.actuator_mask, self.wa0, wa_shape),
+            ("sensor_mask", self.sensor_mask, self.ws0, ws_shape),
+        ):
+            if mask is None:
+                continue
+            if mask.shape != shape:
+                raise ShapeError(
+                    f"{name} must have shape {shape} (features x channels), got {mask.shape}."
+                )
+            if prior is not None and bool(jnp.any((mask == 0.0) & (prior != 0.0))):
+                raise ConfigurationError(
+                    f"the prior is nonzero where {name} is 0 (a weight the mask holds at zero)."
+                )
         return ObserverState(
             x_hat=self.x_hat0,
             wa=jnp.zeros(wa_shape) if self.wa0 is None else self.wa0,
@@ -146,6 +170,7 @@ class AdaptiveObserver(AbstractObserver):
             gamma=self.gamma_a,
             sigma=self.sigma_a,
             normalisation=self.normalisation,
+            mask=self.actuator_mask,
         )
         ws_dot = weight_rate(
             self.sensor_map,
@@ -155,6 +180,7 @@ class AdaptiveObserver(AbstractObserver):
             gamma=self.gamma_s,
             sigma=self.sigma_s,
             normalisation=self.normalisation,
+            mask=self.sensor_mask,
         )
         return ObserverState(
             x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
@@ -173,3 +199,16 @@ class AdaptiveObserver(AbstractObserver):
         if self.substeps == 1:
             return one(0, state)
         return jax.lax.fori_loop(0, self.substeps, one, state)
+
+
+def _mask(name, mask):
+    """A mask of 0 and 1 as floats (``None`` stays ``None``)."""
+    if mask is None:
+        return None
+    mask = jnp.asarray(mask, dtype=float)
+    if mask.ndim != 2 or not bool(jnp.all((mask == 0.0) | (mask == 1.0))):
+        raise ValueError(
+            f"{name} must be a 2-d array of 0 and 1 (features x channels), got shape "
+            f"{mask.shape} with values {jnp.unique(mask).tolist()[:6]}."
+        )
+    return mask
