@@ -213,6 +213,8 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
         "A-gd-noise-0",
         "B-gd",
         "B-gd-noise-0",
+        "B-md-shared",
+        "B-gd-shared",
     }
     assert set(metrics["runs"]) == labels
     for label in labels:
@@ -231,3 +233,13 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     for figure in metrics["figures"]:
         assert (out / figure).is_file() and f"({figure})" in report
     assert "Why GD spreads" in report and "| claim |" in report
+    # with the features shared by all wheels GD's gradient has no component along the
+    # wheels' null direction, so n^T fa_hat stays at its start, 0, to rounding (measured
+    # 3e-16 N m over 60 s); each wheel on its own torque lets it move
+    shared = metrics["shared_features_B_clean"]
+    truth_null = metrics["summary"]["B-md-clean"]["true_null_direction_rms"]
+    assert truth_null > 1e-4  # wheel 3's loss from 10 s (6e-4 N m over this 12 s run)
+    assert shared["gd"]["null_direction_rms"] < 1e-12 * truth_null
+    assert metrics["summary"]["B-gd-clean"]["null_direction_rms"] > 1e-3 * truth_null
+    assert shared["md"]["null_direction_rms"] > 1e-3 * truth_null
+    assert "shared (the paper's)" in report

@@ -86,14 +86,22 @@ class RunSpec:
     method: str
     noise: bool
     seed: int = 0
+    #: the actuator features shared by every wheel, without the own-torque prior (the
+    #: paper's observer; Scenario B's comparison of the two in the report)
+    shared: bool = False
 
     @property
     def label(self) -> str:
-        return f"{self.scenario}-{self.method}" + (f"-noise-{self.seed}" if self.noise else "")
+        return (
+            f"{self.scenario}-{self.method}"
+            + ("-shared" if self.shared else "")
+            + (f"-noise-{self.seed}" if self.noise else "")
+        )
 
 
 def plan(methods=METHODS, seeds=3, scenarios=("A", "B")) -> list[RunSpec]:
-    """Calibration runs (fault-free, with noise, seeds 1000 + i) then the scenario runs."""
+    """Calibration runs (fault-free, with noise, seeds 1000 + i), the scenario runs, then
+    MD and GD on Scenario B without noise and without the own-torque prior."""
     calib = [RunSpec("nominal", m, True, 1000 + i) for m in methods for i in range(seeds)]
     runs = [
         RunSpec(s, m, noise, seed)
@@ -101,15 +109,17 @@ def plan(methods=METHODS, seeds=3, scenarios=("A", "B")) -> list[RunSpec]:
         for s in scenarios
         for noise, seed in [(False, 0)] + [(True, i) for i in range(seeds)]
     ]
-    return calib + runs
+    shared = [RunSpec("B", m, False, shared=True) for m in ("md", "gd") if "B" in scenarios]
+    return calib + runs + shared
 
 
-def method_observer(system, method: str, trained: Path | None = None):
-    """The observer of each method, with the case-study settings of every scenario."""
+def method_observer(system, method: str, trained: Path | None = None, shared: bool = False):
+    """The observer of each method, with the case-study settings of every scenario
+    (``shared``: MD or GD without the own-torque prior)."""
     from . import observer, observer_initial_state
 
     if method in ("md", "gd"):
-        return observer(system, method, "learned", trained=trained)
+        return observer(system, method, "learned", trained=trained, own_torque_only=not shared)
     from ...observers import AugmentedEKF, AugmentedUKF
 
     cls = {"ekf": AugmentedEKF, "ukf": AugmentedUKF}.get(method)
@@ -163,9 +173,9 @@ def _run_one(spec: RunSpec, horizon: float, trained: Path | None):
 
     enable_x64()  # a spawned worker starts in JAX's default 32-bit mode
     system = _WORKER.setdefault("system", Spacecraft())
-    key = (spec.method, trained)
+    key = (spec.method, trained, spec.shared)
     if key not in _WORKER:
-        _WORKER[key] = method_observer(system, spec.method, trained)
+        _WORKER[key] = method_observer(system, spec.method, trained, spec.shared)
     return spec, simulate_run(spec, system, _WORKER[key], horizon=horizon)
 
 
@@ -628,6 +638,11 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
         "claims": claim_rows,
         "runs": {s.label: evaluations[s] for s in specs},
     }
+    shared = {m: RunSpec("B", m, False, shared=True) for m in ("md", "gd")}
+    if all(spec in evaluations for spec in shared.values()):
+        metrics["shared_features_B_clean"] = {
+            m: _flat_summary(evaluations[spec]) for m, spec in shared.items()
+        }
     figures = _figures(out, results, detections, system, methods, seeds)
     metrics["figures"] = figures
     metrics["wall_s"] = time.perf_counter() - start
@@ -830,19 +845,60 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
     lines += [
         "## Why GD spreads a one-wheel fault over all four wheels",
         "",
-        "The adaptation gradient of every wheel is phi_a times z = g^T M L r, and z lies in "
-        "the span of the body-torque directions A^T: it has no component along the wheels' "
-        "null direction n = (1, -1, 1, -1)/2 (A n = 0). Gradient descent therefore never "
-        "moves n^T fa_hat from its start, while a one-wheel fault has n^T fa != 0; the "
-        "estimate that fits the output is the least-norm one, which spreads the fault over "
-        "all four wheels. The elastic-net mirror map scales each weight's rate by the "
-        "inverse of its curvature, which is large for empty weights and small for grown "
-        "ones, so MD leaves the null direction and prefers the sparse explanation. Measured "
-        "here on Scenario B without noise: RMS of n^T fa_hat is "
+        "The adaptation gradient of wheel j's weights is its features times z_j, where "
+        "z = g^T M L r lies in the span of the body-torque directions A^T: it has no "
+        "component along the wheels' null direction n = (1, -1, 1, -1)/2 (A n = 0). Along a "
+        "feature that every wheel uses, gradient descent moves the four wheels' weights in "
+        "proportion to z and so never moves n^T fa_hat. With the actuator features shared "
+        "by all wheels, as in the paper, that holds for every feature: GD stays at the "
+        "least-norm estimate that fits the outputs, which spreads a one-wheel fault "
+        "(n^T fa != 0) over all four wheels. With the own-torque prior of the shipped "
+        "observer (`own_torque_only`) each wheel's own torque feature belongs to that wheel "
+        "alone, and moves n^T fa_hat at gamma_a sum_j n_j (u_j / u_s)^2 z_j: through the "
+        "differences between the wheels' torques, not towards a sparse explanation as such; "
+        "the learned features and the constant stay shared and blind to n. The elastic-net "
+        "mirror map scales each weight's rate by the inverse of its curvature, which is "
+        "large for empty weights and small for grown ones, so MD leaves the null direction "
+        "with either features and prefers the sparse explanation. Measured here on "
+        "Scenario B without noise: RMS of n^T fa_hat is "
         f"{_num(md_b['null_direction_rms'])} N m for MD and "
         f"{_num(gd_b['null_direction_rms'])} N m for GD, against "
         f"{_num(md_b['true_null_direction_rms'])} N m for the truth.",
         "",
+    ]
+    if "shared_features_B_clean" in metrics:
+        rows = [
+            [label, m.upper()]
+            + [_num(v[k], 1e3) for k in ("actuator_fault_rmse", "healthy_wheel_leakage_rms")]
+            + [_num(v["eta_mean_abs_error_faulty"]), _num(v["null_direction_rms"], 1e3)]
+            for label, runs in (
+                (
+                    "own torque (shipped)",
+                    {m: metrics["runs"][f"B-{m}"]["summary"] for m in ("md", "gd")},
+                ),
+                ("shared (the paper's)", metrics["shared_features_B_clean"]),
+            )
+            for m, v in runs.items()
+        ]
+        lines += [
+            "The same Scenario-B run (no noise) with the actuator features shared by every "
+            "wheel (`own_torque_only=False`; runs `B-md-shared`, `B-gd-shared`) against the "
+            "shipped observer; the rows marked shared are the paper's comparison:",
+            "",
+            markdown_table(
+                [
+                    "actuator features",
+                    "method",
+                    "fa RMSE (mN m)",
+                    "leakage RMS (mN m)",
+                    "eta error",
+                    "RMS n^T fa_hat (mN m)",
+                ],
+                rows,
+            ),
+            "",
+        ]
+    lines += [
         "## Figures",
         "",
     ]
