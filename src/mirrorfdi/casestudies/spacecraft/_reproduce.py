@@ -1144,7 +1144,18 @@ def _claim_notes(metrics) -> list[str]:
                 }.items()
                 if not a < b
             ]
-            notes.append(f"- {where}: MD is not below GD on {' and '.join(bad)}.")
+            note = f"- {where}: MD is not below GD on {' and '.join(bad)}."
+            shared = metrics.get("shared_features_B_clean")
+            if c["scenario"] == "B" and shared and "actuator-fault RMSE" in bad:
+                ratio = shared["md"]["actuator_fault_rmse"] / shared["gd"]["actuator_fault_rmse"]
+                note += (
+                    " With each wheel on its own torque GD moves along the wheels' null "
+                    "direction too; with the actuator features shared by every wheel, as in "
+                    f"the paper, MD's actuator-fault RMSE on B without noise is "
+                    f"{_num(ratio, 1, '.2f')} times GD's (see why GD spreads a one-wheel "
+                    "fault, below)."
+                )
+            notes.append(note)
         else:
             why = []
             if not _in_healthy_band(v["md"]):
