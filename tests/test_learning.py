@@ -206,10 +206,10 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
 def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios():
     # 32 random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, the
     # observer settings chosen on other scenarios (seed 7). Measured: actuator-fault RMSE
-    # 1.070e-3 learned vs 1.074e-3 N m fixed (a tie run by run: learned better on 14 of 32,
-    # per-run median ratio 1.00; both feature maps contain the exact basis (u / u_s, b));
-    # sensor-fault RMSE 0.102 vs 0.104 mrad (per-run ratio learned / fixed 0.964 +- 0.008,
-    # mean +- standard error). So the actuator features are held to "at least as accurate"
+    # 1.022e-3 learned vs 1.028e-3 N m fixed (a tie run by run: learned better on 18 of 32,
+    # per-run median ratio 0.99; both feature maps contain the exact basis (u / u_s, b));
+    # sensor-fault RMSE 0.105 vs 0.108 mrad (per-run ratio learned / fixed 0.954 +- 0.010,
+    # geometric mean +- standard error). So the actuator features are held to "at least as accurate"
     # on the pooled RMSE, and the sensor features, which do little more than the constant
     # feature once the observer's start transient is not learned (docs/learning.md), to
     # within 5 %.
