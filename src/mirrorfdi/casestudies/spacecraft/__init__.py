@@ -67,9 +67,9 @@ OBSERVER_DEFAULTS = {
     # actuators and from 0.102 to 0.086 mrad on the sensors (raw law; docs/observers.md)
     "bias_feature": 2.0,
     # wheel i's estimate uses torque i alone among the torques passed through as features
-    # (and every learned feature and the constant): a loss of wheel i scales u_i, so the
-    # other torques only let it borrow from them while a fault starts elsewhere
-    # (docs/observers.md)
+    # (and every learned feature and the constant): a loss of wheel i scales u_i, and the
+    # other wheels' torques only let it take up part of their faults while those start;
+    # 0.99 -> 0.84 mN m actuator RMSE on the tuning scenarios (docs/observers.md)
     "own_torque_only": True,
     "gamma_s": 800.0,
     "sigma_a": 0.0,
