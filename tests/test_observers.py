@@ -140,6 +140,21 @@ def test_warmup_must_be_a_time_of_at_least_zero():
             sc.observer(sc.Spacecraft(), "md", warmup=bad)
 
 
+def _scenario_a_first_15s(system, x0, observer, *, save_every):
+    """Scenario A's closed loop co-simulated with ``observer`` for 15 s (wheel 3 faulty
+    from 10 s), at 1 kHz."""
+    return simulate(
+        system,
+        sc.AttitudePD(system),
+        sc.scenario("A"),
+        x0,
+        dt=1e-3,
+        n_steps=15000,
+        observer=observer,
+        save_every=save_every,
+    )
+
+
 def test_rescaling_every_feature_by_k_is_gradient_descent_k_squared_faster():
     """Features k phi span what phi spans, with weights w / k; the raw gradient law moves
     them at gamma k phi z, i.e. w at gamma k^2 phi z. So Rescaled(phi, k 1) with gamma
@@ -161,16 +176,7 @@ def test_rescaling_every_feature_by_k_is_gradient_descent_k_squared_faster():
             gamma_s=jnp.ones(3),
             x_hat0=x0,
         )
-        traj = simulate(
-            system,
-            sc.AttitudePD(system),
-            sc.scenario("A"),
-            x0,
-            dt=1e-3,
-            n_steps=15000,
-            observer=observer,
-            save_every=100,
-        )
+        traj = _scenario_a_first_15s(system, x0, observer, save_every=100)
         u = traj.u_cmd
         phi = jax.vmap(features)(traj.observer.x_hat, u)
         runs.append(
@@ -223,16 +229,7 @@ def test_masked_weights_stay_zero_in_the_closed_loop_and_an_all_ones_mask_change
             observer = eqx.tree_at(
                 lambda o: o.actuator_mask, observer, jnp.ones((5, 4)), is_leaf=lambda v: v is None
             )
-        traj = simulate(
-            system,
-            sc.AttitudePD(system),
-            sc.scenario("A"),
-            x0,
-            dt=1e-3,
-            n_steps=15000,
-            observer=observer,
-            save_every=500,
-        )
+        traj = _scenario_a_first_15s(system, x0, observer, save_every=500)
         runs[name] = np.asarray(traj.observer.wa)
     wa = runs["masked"]
     assert np.all(wa[:, mask == 0] == 0.0)
