@@ -1,14 +1,19 @@
-"""Tuning grid of the augmented-state Kalman filters' random-walk rates, on random training
-scenarios that neither Scenario A nor B is among.
+"""Tuning grid of the augmented-state Kalman filters, on random training scenarios that
+neither Scenario A nor B is among.
 
-Grid: q_eta in {1e-3, 1e-2, 1e-1, 1} and q_fs in {1e-4, 1e-3, 1e-2} per second (the other
-settings as `spacecraft._reproduce.KALMAN`), scored by the actuator-fault RMSE over the RMS of
-the true actuator faults plus the same for the sensor faults (each over all runs and
-channels: dimensionless, so neither unit decides). Runs: `sample_scenario` with
-the case study's `fault_distribution`, seeds 100..100+N-1, 30 s, noise 1e-4. The EKF and UKF
-share the model (the UKF is scored; on Scenarios A and B both agree to three digits).
+Grid (the other settings as `spacecraft._reproduce.KALMAN`): the initial variance of the
+sensor-fault states p0_fs in {1e-4, 1e-8} rad^2 (1e-4 says "a sensor may be 10 mrad off at
+the start", as much as the attitude itself; 1e-8 says "the sensors start healthy", the
+adaptive observers' prior: zero weights, frozen over the warm-up), the random-walk rates of
+eta q_eta in {1e-3, 1e-2, 1e-1, 1} per second and of the sensor faults q_fs in {1e-8, 1e-6,
+1e-4, 1e-2} rad^2 per second, and the rates' process noise q_rate in {1e-10, 1e-8}
+(rad/s)^2 per second. Scored by the actuator-fault RMSE over the RMS of the true actuator
+faults plus the same for the sensor faults (each over all runs and channels: dimensionless,
+so neither unit decides). Runs: `sample_scenario` with the case study's
+`fault_distribution`, seeds 100..100+N-1, 30 s, noise 1e-4. The EKF and UKF share the model
+(the UKF is scored; on Scenarios A and B both agree to three digits).
 
-    .venv/bin/python benchmarks/kalman_tuning.py [--runs 4] [--out benchmarks/kalman_tuning.json]
+    .venv/bin/python benchmarks/kalman_tuning.py [--runs 8] [--out benchmarks/kalman_tuning.json]
 """
 
 import argparse
@@ -30,19 +35,28 @@ from mirrorfdi.observers import AugmentedUKF, from_trajectory  # noqa: E402
 from mirrorfdi.simulation import simulate  # noqa: E402
 from mirrorfdi.systems import sample_scenario  # noqa: E402
 
-Q_ETA = (1e-3, 1e-2, 1e-1, 1.0)  # the rest of `q` is read from KALMAN
-Q_FS = (1e-4, 1e-3, 1e-2)
+#: name: (which diagonal, which entries of z = (theta, theta_dot, eta, fs), values)
+GRID = {
+    "p0_fs": ("P0", slice(10, 13), (1e-4, 1e-8)),
+    "q_eta": ("q", slice(6, 10), (1e-3, 1e-2, 1e-1, 1.0)),
+    "q_fs": ("q", slice(10, 13), (1e-8, 1e-6, 1e-4, 1e-2)),
+    "q_rate": ("q", slice(3, 6), (1e-10, 1e-8)),
+}
 HORIZON = 30.0
 
 
-def score_runs(q_eta, q_fs, scenarios, system, controller):
-    q = np.asarray(rep.KALMAN["q"], dtype=float).copy()
-    q[6:10], q[10:13] = q_eta, q_fs
+def settings(**values) -> dict:
+    """`KALMAN` with the named grid entries replaced (lists, JSON-ready)."""
+    out = {k: np.asarray(v, dtype=float).copy() for k, v in rep.KALMAN.items()}
+    for name, value in values.items():
+        which, entries, _ = GRID[name]
+        out[which][entries] = value
+    return {k: v.tolist() for k, v in out.items()}
+
+
+def score_runs(kalman, scenarios, system, controller):
     ukf = AugmentedUKF(
-        x_hat0=sc.observer_initial_state(system),
-        P0=jnp.asarray(rep.KALMAN["P0"]),
-        q=jnp.asarray(q),
-        R=jnp.asarray(rep.KALMAN["R"]),
+        x_hat0=sc.observer_initial_state(system), **{k: jnp.asarray(v) for k, v in kalman.items()}
     )
     fa, fs, fa_true, fs_true = [], [], [], []
     for i, scenario in enumerate(scenarios):
@@ -68,7 +82,7 @@ def score_runs(q_eta, q_fs, scenarios, system, controller):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=4)
+    parser.add_argument("--runs", type=int, default=8)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/kalman_tuning.json"))
     args = parser.parse_args()
     system = sc.Spacecraft()
@@ -79,26 +93,32 @@ def main():
     ]
     rows = []
     start = time.perf_counter()
-    for q_eta, q_fs in itertools.product(Q_ETA, Q_FS):
-        fa, fs, fa_rms, fs_rms = score_runs(q_eta, q_fs, scenarios, system, controller)
-        rows.append({"q_eta": q_eta, "q_fs": q_fs, "fa_rmse": fa, "fs_rmse": fs,
+    names = list(GRID)
+    combos = list(itertools.product(*(GRID[n][2] for n in names)))
+    for k, combo in enumerate(combos, 1):
+        values = dict(zip(names, combo))
+        fa, fs, fa_rms, fs_rms = score_runs(settings(**values), scenarios, system, controller)
+        rows.append({**values, "fa_rmse": fa, "fs_rmse": fs,
                      "fa_true_rms": fa_rms, "fs_true_rms": fs_rms,
                      "score": fa / fa_rms + fs / fs_rms})  # fmt: skip
         print(
-            f"q_eta {q_eta:g} q_fs {q_fs:g}: fa {fa * 1e3:.3f} mN m, fs {fs * 1e3:.3f} mrad, "
-            f"score {rows[-1]['score']:.4f} (true RMS {fa_rms * 1e3:.3f} mN m, "
-            f"{fs_rms * 1e3:.3f} mrad)"
+            f"[{k}/{len(combos)}] "
+            + " ".join(f"{n} {v:g}" for n, v in values.items())
+            + f": fa {fa * 1e3:.3f} mN m, fs {fs * 1e3:.3f} mrad, score {rows[-1]['score']:.4f}",
+            flush=True,
         )
     best = min(rows, key=lambda r: r["score"])
     result = {
         "grid": rows,
         "best": best,
+        "best_settings": settings(**{n: best[n] for n in names}),
         "runs": args.runs,
         "horizon_s": HORIZON,
+        "true_rms": {"fa_N_m": best["fa_true_rms"], "fs_rad": best["fs_true_rms"]},
         "wall_s": time.perf_counter() - start,
     }
     args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"best: q_eta {best['q_eta']:g}, q_fs {best['q_fs']:g} (score {best['score']:.3f})")
+    print("best: " + " ".join(f"{n} {best[n]:g}" for n in names) + f" (score {best['score']:.3f})")
 
 
 if __name__ == "__main__":

@@ -43,12 +43,15 @@ DECISIONS = {
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
 #: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
-#: attitude error (5 mrad) and exact rates; R: the noise variance; the random-walk rates of
-#: eta (1 per s) and fs (1e-2 rad^2 per s) are the best of the grid of
+#: attitude error (5 mrad), exact rates, and sensors that start healthy (1e-8 rad^2: with
+#: 1e-4, as much as the attitude, the filters split the 5 mrad start error between attitude
+#: and sensor states, which the outputs cannot tell apart, and kept 2.5 mrad in both); R: the
+#: noise variance; the random-walk rates of eta (1e-2 per s) and fs (1e-6 rad^2 per s), the
+#: rates' process noise and P0 of fs are the best of the grid of
 #: benchmarks/kalman_tuning.py on random training scenarios (docs/observers.md).
 KALMAN = {
-    "P0": (1e-4,) * 3 + (1e-6,) * 3 + (1e-2,) * 4 + (1e-4,) * 3,
-    "q": (1e-8,) * 6 + (1.0,) * 4 + (1e-2,) * 3,
+    "P0": (1e-4,) * 3 + (1e-6,) * 3 + (1e-2,) * 4 + (1e-8,) * 3,
+    "q": (1e-8,) * 6 + (1e-2,) * 4 + (1e-6,) * 3,
     "R": (NOISE_STD**2,) * 6,
 }
 HEALTHY_WHEELS = (0, 3)
