@@ -1,5 +1,6 @@
-"""Augmented-state EKF and UKF: on a linear model both are the linear Kalman filter, and the
-unscented transform is exact through a linear map."""
+"""Augmented-state EKF and UKF: on a linear model both are the linear Kalman filter, the
+unscented transform is exact through a linear map, and the case study's filters keep their
+start error out of the sensor estimates."""
 
 import jax
 import jax.numpy as jnp
@@ -97,3 +98,43 @@ def test_unscented_transform_is_exact_through_a_linear_map(seed, alpha, n):
     np.testing.assert_allclose(
         (np.asarray(wc)[:, None] * dm).T @ dm, a @ cov @ a.T, rtol=1e-9, atol=1e-10
     )
+
+
+def test_case_study_filters_put_the_start_error_in_the_attitude_not_the_sensors():
+    """Fault-free, noise-free, filter 5 mrad off in each angle with exact rates. A constant
+    attitude offset and a constant sensor bias give the same outputs, so the filter divides
+    the start error between them in proportion to their initial variances and keeps the
+    split: with P0 of fs as large as the attitude's (1e-4 rad^2), half of it, 2.5 mrad,
+    stays in the sensor estimates; the case study's P0 (sensors start healthy, 1e-8 rad^2)
+    puts it in the attitude, which the filter then corrects."""
+    from mirrorfdi.casestudies import spacecraft as sc
+    from mirrorfdi.casestudies.spacecraft._reproduce import KALMAN
+    from mirrorfdi.observers import from_trajectory
+
+    system = sc.Spacecraft()
+
+    def run(p0):
+        ukf = AugmentedUKF(
+            x_hat0=sc.observer_initial_state(system),
+            P0=jnp.asarray(p0),
+            q=jnp.asarray(KALMAN["q"]),
+            R=jnp.asarray(KALMAN["R"]),
+        )
+        traj = sc.run_scenario("nominal", horizon=3.0, observer=ukf, save_every=10).trajectory
+        est = from_trajectory(system, ukf, traj)
+        late = np.asarray(traj.t) >= 2.0
+        return (
+            np.abs(np.asarray(est.fs_hat)[late]).max(),
+            np.abs(np.asarray(est.x_hat - traj.x)[late, :3]).max(),
+        )
+
+    fs_peak, attitude_error = run(KALMAN["P0"])
+    # the split predicts 1e-8 / (1e-4 + 1e-8) of 5 mrad, 0.5 microrad, in both (measured
+    # 0.63 microrad in each angle over 2-3 s)
+    assert fs_peak < 2e-6 and attitude_error < 2e-6
+    even = np.asarray(KALMAN["P0"], dtype=float).copy()
+    even[10:13] = 1e-4
+    fs_peak, attitude_error = run(even)
+    # half of 5 mrad: measured 2.44 / 2.50 / 2.50 mrad in roll / pitch / yaw (the attitude
+    # enters the dynamics only through the kinematics, so the split barely moves)
+    assert 2.3e-3 < fs_peak < 2.6e-3 and 2.3e-3 < attitude_error < 2.6e-3
