@@ -1092,6 +1092,21 @@ def diagnose(
     return result
 
 
+def _healthy_alarms_elsewhere(metrics) -> str:
+    """The other methods' alarms on the healthy wheels in the same run (B, no noise): an
+    alarm they share with MD points at the scenario, not at MD's estimator."""
+    healthy = {f"wheel {i + 1}" for i in HEALTHY_WHEELS}
+    parts = []
+    for key, run in metrics["runs"].items():
+        method = key.removeprefix("B-")
+        if not key.startswith("B-") or method == "md" or "-" in method:
+            continue
+        hits = [e for e in run["events"] if e["channel"] in healthy]
+        said = ", ".join(f"{e['channel']} at {e['detected_at']:.2f} s" for e in hits)
+        parts.append(f"{method.upper()} {said or 'none'}")
+    return f" The other methods on the same run: {'; '.join(parts)}." if parts else ""
+
+
 def _target_notes(metrics) -> list[str]:
     """Where each missed target is missed, on the run without noise."""
     v = metrics["target_values_per_run"]["B-md"]
@@ -1102,7 +1117,7 @@ def _target_notes(metrics) -> list[str]:
         key = row["target"]
         if key == "healthy_wheel_alarms":
             times = "; ".join(_after_event(x) for x in v["healthy_wheel_alarms_at_s"])
-            notes.append(f"- {row['what']}: raised at {times}.")
+            notes.append(f"- {row['what']}: raised at {times}.{_healthy_alarms_elsewhere(metrics)}")
         elif key + "_at_s" in v:
             at = _after_event(v[key + "_at_s"])
             notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}.")
