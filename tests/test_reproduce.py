@@ -229,7 +229,19 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     leak = np.sqrt(np.mean(est["fa_hat"][healthy] ** 2))
     assert metrics["summary"]["B-md-clean"]["healthy_wheel_leakage_rms"] == pytest.approx(leak)
     assert [t["target"] for t in metrics["targets"]] == [r[0] for r in rep.TARGET_RULES]
+    # the other methods are held to the same targets on the same runs, but the MD / GD ratios
+    assert list(metrics["targets_other_methods"]) == ["gd"]
+    gd_targets = metrics["targets_other_methods"]["gd"]
+    assert [t["target"] for t in gd_targets] == [
+        r[0] for r in rep.TARGET_RULES if r[0] not in rep.RATIO_TARGETS
+    ]
+    # recomputed from GD's raw files: healthy wheel 1's largest eta deviation after 5 s
+    gd_est = np.load(out / "runs" / "B-gd" / "estimates.npz")
+    w1 = next(t for t in gd_targets if t["target"] == "eta_w1_max_deviation_after_5s")
+    after = gd_est["t"] >= 5.0
+    assert w1["clean"] == pytest.approx(np.abs(gd_est["eta_hat"][after, 0] - 1).max())
     report = (out / "report.md").read_text()
+    assert "The same targets for the other methods" in report
     for figure in metrics["figures"]:
         assert (out / figure).is_file() and f"({figure})" in report
     assert "Why GD spreads" in report and "| claim |" in report

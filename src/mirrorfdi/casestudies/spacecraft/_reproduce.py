@@ -389,6 +389,10 @@ TARGET_RULES = [
 ]
 
 
+#: Targets that compare MD with GD, stated for MD only.
+RATIO_TARGETS = ("actuator_rmse_md_over_gd", "leakage_md_over_gd")
+
+
 def _met(value, rule, limit):
     if value is None:
         return False
@@ -621,6 +625,18 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
         for s in md_b
     ]
     targets = check_targets(target_values[0], target_values[1:])
+    # the same targets for every other method: how hard each one is, not a ranking (the
+    # MD / GD ratios have no counterpart and are left out)
+    others = {}
+    for m in methods:
+        if m != "md":
+            runs_m = [dataclasses.replace(s, method=m) for s in md_b]
+            values = [targets_of_run(results[s], evaluations[s], None) for s in runs_m]
+            others[m] = [
+                row
+                for row in check_targets(values[0], values[1:])
+                if row["target"] not in RATIO_TARGETS
+            ]
     claim_rows = claims(table)
     metrics = {
         "settings": {
@@ -638,6 +654,7 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
         "summary": {f"{s}-{m}-{c}": v for (s, m, c), v in table.items()},
         "targets": targets,
         "target_values_per_run": {s.label: v for s, v in zip(md_b, target_values)},
+        "targets_other_methods": others,
         "claims": claim_rows,
         "runs": {s.label: evaluations[s] for s in specs},
     }
@@ -778,6 +795,7 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
     ]
     lines.append(markdown_table(["target", "limit", "no noise", "", "noise (median)", ""], rows))
     lines += _target_notes(metrics)
+    lines += _other_methods_targets(metrics)
     lines += ["## The paper's claims", ""]
     rows = [
         [
@@ -1090,6 +1108,41 @@ def diagnose(
     lines += [f"![{f}]({f})" for f in figures] + [""]
     (out / "report.md").write_text("\n".join(lines))
     return result
+
+
+def _other_methods_targets(metrics) -> list[str]:
+    """The targets (but the MD / GD ratios) met by each other method on the same runs."""
+    from ...metrics import markdown_table
+
+    others = metrics.get("targets_other_methods") or {}
+    if not others:
+        return []
+
+    def cell(value, met):
+        return f"{_num(value)} {'met' if met else '**not met**'}"
+
+    header = ["target", "limit"] + [
+        f"{m.upper()} {c}" for m in others for c in ("no noise", "noise")
+    ]
+    rows = []
+    for i, row in enumerate(next(iter(others.values()))):
+        cells = [row["what"], f"{row['rule']} {row['limit']:g}"]
+        for m in others:
+            r = others[m][i]
+            cells += [cell(r["clean"], r["clean_met"]), cell(r["noise_median"], r["noise_met"])]
+        rows.append(cells)
+    met = ", ".join(
+        f"{m.upper()} {sum(r['clean_met'] for r in rows_m)} / {sum(r['noise_met'] for r in rows_m)}"
+        for m, rows_m in others.items()
+    )
+    n = len(next(iter(others.values())))
+    return [
+        "The same targets for the other methods, on the same runs (met of "
+        f"{n} without / with noise: {met}):",
+        "",
+        markdown_table(header, rows),
+        "",
+    ]
 
 
 def _healthy_alarms_elsewhere(metrics) -> str:
