@@ -1124,8 +1124,9 @@ def _other_methods_targets(metrics) -> list[str]:
     header = ["target", "limit"] + [
         f"{m.upper()} {c}" for m in others for c in ("no noise", "noise")
     ]
+    first = next(iter(others.values()))
     rows = []
-    for i, row in enumerate(next(iter(others.values()))):
+    for i, row in enumerate(first):
         cells = [row["what"], f"{row['rule']} {row['limit']:g}"]
         for m in others:
             r = others[m][i]
@@ -1135,10 +1136,9 @@ def _other_methods_targets(metrics) -> list[str]:
         f"{m.upper()} {sum(r['clean_met'] for r in rows_m)} / {sum(r['noise_met'] for r in rows_m)}"
         for m, rows_m in others.items()
     )
-    n = len(next(iter(others.values())))
     return [
         "The same targets for the other methods, on the same runs (met of "
-        f"{n} without / with noise: {met}):",
+        f"{len(first)} without / with noise: {met}):",
         "",
         markdown_table(header, rows),
         "",
