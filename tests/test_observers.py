@@ -209,6 +209,20 @@ def test_case_study_bias_feature_sets_the_constant_of_both_feature_maps():
         assert plain[-1] == 1.0
 
 
+def test_case_study_torque_feature_scales_the_passed_through_torques_only():
+    """Both feature maps start with u / u_s (u_s = 0.01 N m); ``torque_feature`` multiplies
+    those four and nothing else, so the constant keeps ``bias_feature``."""
+    system = sc.Spacecraft()
+    x, u = sc.initial_state(system), jnp.asarray([1e-3, -2e-3, 3e-3, 4e-3])
+    for features in sc.FEATURES:
+        plain = sc.observer(system, "md", features).actuator_features(x, u)
+        scaled = sc.observer(system, "md", features, torque_feature=3.0).actuator_features(x, u)
+        np.testing.assert_allclose(plain[:4], u / sc.INPUT_SCALE, rtol=1e-12)
+        np.testing.assert_allclose(scaled[:4], 3.0 * u / sc.INPUT_SCALE, rtol=1e-12)
+        np.testing.assert_array_equal(scaled[4:], plain[4:])
+        assert scaled[-1] == sc.OBSERVER_DEFAULTS["bias_feature"]
+
+
 def test_masked_weights_stay_zero_in_the_closed_loop_and_an_all_ones_mask_changes_nothing():
     """Scenario A with wheel 3 faulty from 10 s: with the case study's own-torque mask every
     masked weight of W_a is exactly zero after 15 s of adaptation while the kept ones move;

@@ -66,6 +66,9 @@ OBSERVER_DEFAULTS = {
     # than at 1, which took the RMSE on the tuning scenarios from 1.09 to 0.99 mN m on the
     # actuators and from 0.102 to 0.086 mrad on the sensors (raw law; docs/observers.md)
     "bias_feature": 2.0,
+    # value multiplying the wheel torques that are passed through as features (u / u_s): the
+    # same span, their weights adapting torque_feature^2 times as fast
+    "torque_feature": 1.0,
     # wheel i's estimate uses torque i alone among the torques passed through as features
     # (and every learned feature and the constant): a loss of wheel i scales u_i, and the
     # other wheels' torques only let it take up part of their faults while those start;
@@ -424,7 +427,8 @@ def observer(
     (default: the estimators shipped in `TRAINED_DIR`), with their trained last layer as
     the prior when the training mode gives one, and the actuator network's constant
     feature set to $b$ too. $b$ is ``bias_feature`` (`Rescaled`: the same span, the bias
-    weights adapting $b^2$ times as fast as with 1). ``own_torque_only``: wheel $i$'s
+    weights adapting $b^2$ times as fast as with 1); ``torque_feature`` multiplies the
+    passed-through torques $u / u_s$ in the same way. ``own_torque_only``: wheel $i$'s
     weights on the other wheels' torques are structural zeros (`AdaptiveObserver`'s
     ``actuator_mask``); the learned features and the constant stay shared.
     ``law`` ``"md"`` adapts with the elastic-net mirror map (``alpha``, ``beta``, ``eps``,
@@ -474,12 +478,15 @@ def observer(
         est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, system)
         phi_a, phi_s = est_a.features, est_s.features
         wa0, ws0 = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
-    mask = _own_torque_mask(phi_a, system) if p["own_torque_only"] else None
+    torque_of_row = _torque_of_row(phi_a, system)
+    mask = _own_torque_mask(torque_of_row, system) if p["own_torque_only"] else None
     if mask is not None and wa0 is not None:
         wa0 = mask * wa0
-    if p["bias_feature"] != 1.0:  # both feature maps end with their constant
-        phi_a = Rescaled(phi_a, jnp.ones(phi_a.n_features).at[-1].set(p["bias_feature"]))
-        wa0 = None if wa0 is None else wa0.at[-1].divide(p["bias_feature"])
+    scale = np.where([k is not None for k in torque_of_row], p["torque_feature"], 1.0)
+    scale[-1] = p["bias_feature"]  # both feature maps end with their constant
+    if np.any(scale != 1.0):
+        phi_a = Rescaled(phi_a, jnp.asarray(scale))
+        wa0 = None if wa0 is None else wa0 / scale[:, None]
     return AdaptiveObserver(
         gain=design.gain,
         metric=design.metric,
@@ -501,20 +508,24 @@ def observer(
     )
 
 
-def _own_torque_mask(features, system: Spacecraft):
+def _torque_of_row(features, system: Spacecraft) -> list[int | None]:
+    """For each actuator feature, the wheel whose torque it passes through (None if none)."""
+    from ...observers import InputAndBias
+
+    if isinstance(features, InputAndBias):  # (u / u_s, 1)
+        return list(range(features.n_inputs)) + [None]
+    # LearnedFeatures: (passed-through entries of (x, u), learned, 1)
+    n = system.n_states
+    rows = [k - n if k >= n else None for k in features.passthrough]
+    return rows + [None] * (features.n_features - len(rows))
+
+
+def _own_torque_mask(torque_of_row: list[int | None], system: Spacecraft):
     """The actuator mask (n_features, 4) that keeps, among the features that are a torque
     passed through, only wheel i's own in column i; every other feature in every column."""
     import numpy as np
 
-    from ...observers import InputAndBias
-
-    if isinstance(features, InputAndBias):  # (u / u_s, 1)
-        torque_of_row = list(range(features.n_inputs)) + [None]
-    else:  # LearnedFeatures: (passed-through entries of (x, u), learned, 1)
-        n = system.n_states
-        torque_of_row = [k - n if k >= n else None for k in features.passthrough]
-        torque_of_row += [None] * (features.n_features - len(torque_of_row))
-    mask = np.ones((features.n_features, system.n_actuator_faults))
+    mask = np.ones((len(torque_of_row), system.n_actuator_faults))
     for row, wheel in enumerate(torque_of_row):
         if wheel is not None:
             mask[row] = np.arange(system.n_actuator_faults) == wheel
