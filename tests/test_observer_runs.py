@@ -112,12 +112,13 @@ def test_bad_telemetry_is_rejected_with_the_reason(recorded):
 @given(
     eta=st.lists(st.floats(0.05, 1.0), min_size=2, max_size=2),
     window=st.floats(0.5, 3.0),
+    smooth=st.sampled_from([0.0, 0.2]),
 )
-def test_effectiveness_recovers_a_constant_loss_exactly(eta, window):
+def test_effectiveness_recovers_a_constant_loss_exactly(eta, window, smooth):
     t = np.arange(0.0, 8.0, 0.01)
     u = np.stack([np.sin(1.3 * t) + 0.2, np.cos(0.7 * t)], axis=1)
     fa = (np.asarray(eta) - 1.0) * u
-    est = effectiveness(t, u, fa, window=window)
+    est = effectiveness(t, u, fa, window=window, smooth=smooth)
     # from the first sample with input energy on, the ratio is exact (rounding only)
     np.testing.assert_allclose(est[1:], np.broadcast_to(eta, est[1:].shape), atol=1e-12)
 
@@ -137,8 +138,45 @@ def test_effectiveness_window_is_causal_and_holds_over_zero_input():
     later = (eta - 1) * u
     later[t > 8] *= 3
     np.testing.assert_array_equal(effectiveness(t, u, later, window=1.0)[t <= 8], est[t <= 8])
+    # nor does a much larger input later (the energy floor is relative to the energy so far)
+    louder = np.where((t > 8)[:, None], 1e4 * u, u)
+    np.testing.assert_array_equal(
+        effectiveness(t, louder, (eta - 1) * louder, window=1.0)[t <= 8], est[t <= 8]
+    )
+    smoothed = effectiveness(t, u, (eta - 1) * u, window=1.0, smooth=0.2)
+    np.testing.assert_array_equal(
+        effectiveness(t, u, later, window=1.0, smooth=0.2)[t <= 8], smoothed[t <= 8]
+    )
     with pytest.raises(ValueError, match="at least one sample"):
         effectiveness(t, u, u, window=1e-3)
+    for bad in (-0.1, 2.0, np.nan):
+        with pytest.raises(ValueError, match=r"smooth must lie in \[0, window = 1\] s"):
+            effectiveness(t, u, u, window=1.0, smooth=bad)
+
+
+def test_smoothing_removes_the_pull_of_input_noise_towards_full_effectiveness():
+    """An estimator that follows only the slow part s of a noisy input u = s + n gives
+    fa_hat = (eta - 1) s. Over a window the plain ratio then tends to
+    1 + (eta - 1) P / (P + sigma^2), with P the window's mean of s^2 (n white, independent
+    of s); a 0.2 s trailing mean (20 samples) divides the noise power by 20 and leaves s
+    nearly as it is."""
+    t = np.arange(0.0, 60.0, 0.01)
+    slow = 0.01 * (1.5 + np.sin(0.5 * t))[:, None]  # N m
+    sigma, eta, n = 5e-3, 0.5, 400  # N m, -, samples in the 4 s window
+    noise = sigma * np.random.default_rng(0).standard_normal(slow.shape)
+    u, fa_hat = slow + noise, (eta - 1.0) * slow
+    cumulative = np.concatenate([[0.0], np.cumsum(slow[:, 0] ** 2)])
+    first = np.maximum(np.arange(1, len(t) + 1) - n, 0)
+    power = (cumulative[1:] - cumulative[first]) / (np.arange(1, len(t) + 1) - first)
+    expected_plain = 1.0 + (eta - 1.0) * power / (power + sigma**2)  # median 0.542
+    late = t >= 4.0
+    plain = effectiveness(t, u, fa_hat, window=4.0)[late, 0]
+    smoothed = effectiveness(t, u, fa_hat, window=4.0, smooth=0.2)[late, 0]
+    # 0.01: over 40 noise seeds the medians stayed within 0.0042 (plain against its
+    # expectation) and 0.0067 (smoothed against eta), the bias without smoothing above 0.039
+    assert abs(np.median(plain - expected_plain[late])) < 0.01
+    assert abs(np.median(smoothed) - eta) < 0.01
+    assert np.median(plain) - eta > 0.03
 
 
 def test_metrics_against_hand_computed_values():

@@ -1,11 +1,20 @@
 r"""Actuator effectiveness from the fault estimate over a trailing window (SPEC section 5).
 
 A loss of effectiveness makes $f_{a,i} = (\eta_i - 1)u_i$, so over the window
-$[t_k - T, t_k]$ the least-squares effectiveness is
+$(t_k - T, t_k]$ (the last $T / \Delta t$ samples) the least-squares effectiveness is
 
 $$\hat\eta_i(t_k) = 1 + \frac{\sum_j \hat f_{a,i}(t_j)\,u_i(t_j)}{\sum_j u_i(t_j)^2}.$$
 
 The window is causal: at $t_k$ it uses samples up to $t_k$ only.
+
+Optionally both $u$ and $\hat f_a$ are first averaged over a short trailing interval
+(``smooth``). Why: a fault estimator follows the input only within its bandwidth, so with
+measurement noise in the loop $\hat f_a \approx (\eta - 1)\,\bar u$ where $\bar u$ is
+the slow part of $u$, and the ratio above tends to
+$(\eta - 1)\,\sum \bar u^2 / \sum u^2$: the noise power in $u$ pulls $\hat\eta$ towards 1
+(errors in the variables). Averaged over an interval the estimator does follow, both
+signals carry the same slow $u$, and a constant loss is again recovered whichever way the
+estimator represents it.
 """
 
 import numpy as np
@@ -20,13 +29,16 @@ def effectiveness(
     fa_hat: Float[np.ndarray, "N m"],
     *,
     window: float,
+    smooth: float = 0.0,
     min_energy: float = 1e-6,
 ) -> Float[np.ndarray, "N m"]:
     r"""$\hat\eta$ (N, m) at each sample, over a trailing ``window`` (s).
 
-    Until a full window has elapsed the available samples are used. Where a channel's input
-    energy in the window is below ``min_energy`` times its largest window energy the ratio
-    is meaningless, and the last meaningful value is held (1 before the first one).
+    Until a full window has elapsed the available samples are used. ``smooth`` (s, 0: none,
+    the plain ratio) is the trailing interval over which u and fa_hat are averaged first,
+    also causal. Where a channel's input energy in the window is below ``min_energy`` times
+    its largest window energy so far the ratio is meaningless, and the last meaningful value
+    is held (1 before the first one).
     """
     t, u, fa_hat = (np.asarray(a, dtype=float) for a in (t, u, fa_hat))
     if t.ndim != 1 or u.shape != fa_hat.shape or u.shape[:1] != t.shape:
@@ -38,15 +50,21 @@ def effectiveness(
     dt = (t[-1] - t[0]) / (len(t) - 1)
     if not window >= dt:
         raise ValueError(f"window must be at least one sample ({dt:g} s), got {window!r} s.")
-    n = int(round(window / dt))
+    if not 0.0 <= smooth <= window:
+        raise ValueError(f"smooth must lie in [0, window = {window:g}] s, got {smooth!r} s.")
 
-    def trailing(a):
+    def trailing(a, n, mean=False):
         c = np.concatenate([np.zeros((1, a.shape[1])), np.cumsum(a, axis=0)])
         start = np.maximum(np.arange(1, len(a) + 1) - n, 0)
-        return c[1:] - c[start]
+        total = c[1:] - c[start]
+        return total / (np.arange(1, len(a) + 1) - start)[:, None] if mean else total
 
-    num, energy = trailing(fa_hat * u), trailing(u * u)
-    valid = energy > min_energy * energy.max(axis=0, keepdims=True)
+    k = int(round(smooth / dt))
+    if k > 1:
+        u, fa_hat = trailing(u, k, mean=True), trailing(fa_hat, k, mean=True)
+    n = int(round(window / dt))
+    num, energy = trailing(fa_hat * u, n), trailing(u * u, n)
+    valid = energy > min_energy * np.maximum.accumulate(energy, axis=0)  # causal, too
     ratio = np.where(valid, num / np.where(valid, energy, 1.0), np.nan)
     # hold the last meaningful value over the gaps (and 0, i.e. eta = 1, before any)
     index = np.where(valid, np.arange(len(t))[:, None], -1)
