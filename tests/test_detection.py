@@ -75,9 +75,22 @@ def test_event_size_is_the_median_for_actuators_and_the_peak_for_sensors():
     by = {e.channel: e for e in det.events}
     k0 = np.searchsorted(T, by["w"].detected_at)
     k1 = np.searchsorted(T, by["w"].cleared_at)
-    assert by["w"].size == pytest.approx(np.median(eta_hat[k0:k1, 0]))
+    above = stat[k0:k1, 0] > 0.1
+    assert by["w"].size == pytest.approx(np.median(eta_hat[k0:k1, 0][above]))
     assert abs(by["s"].size) == pytest.approx(np.abs(fs_hat[:, 0]).max(), rel=1e-3)
     assert det.isolated(np.searchsorted(T, 7.0)) == ("w", "s")
+
+
+def test_event_size_leaves_out_the_clearing_tail():
+    """A 0.5 s dip to 0.9 with 1 s to clear: 1.01 s of the alarm is back at 1 (in the band),
+    the median over the whole alarm would be 1; over the samples above the threshold, 0.9."""
+    eta_hat = 1.0 - _pulse(5.0, 5.5, 0.1)[:, None]
+    det = detect(T, np.abs(1 - eta_hat), 0.05, dwell=0.1, clear_after=1.0, channels=("w",),
+                 kinds=("actuator",), estimate=eta_hat)  # fmt: skip
+    (event,) = det.events
+    k0, k1 = np.searchsorted(T, [event.detected_at, event.cleared_at])
+    assert np.median(eta_hat[k0:k1, 0]) == 1.0
+    assert event.size == pytest.approx(0.9)
 
 
 def test_calibration_is_a_quantile_of_the_dwell_filtered_peaks():
@@ -133,6 +146,12 @@ def test_detection_metrics_of_a_known_alarm_pattern():
     assert b["missed"] == 1 and b["max_delay_s"] is None
     assert c["false_alarms"] == 1 and c["false_alarm_times_s"] == [pytest.approx(1.3)]
     assert (m["faults"], m["detected"], m["missed"], m["false_alarms"]) == (2, 1, 1, 1)
+    # healthy time of each channel: outside its windows [a, b + grace] (2001 samples in all)
+    assert a["healthy_time_s"] == pytest.approx((2001 - 601) * DT)  # [5, 11] out
+    assert b["healthy_time_s"] == pytest.approx((2001 - 401) * DT)  # [12, 16] out
+    assert c["healthy_time_s"] == pytest.approx(2001 * DT)
+    hours = (1400 + 1600 + 2001) * DT / 3600
+    assert m["false_alarms_per_healthy_hour"] == pytest.approx(1 / hours)
     # a was in alarm over 5.8 .. 10.8 (one dwell-sample after 10.5): 4.2 s of its 5 s fault
     k = active[:, 0]
     assert m["confusion"]["a"]["a"] == pytest.approx(det.alarm[k, 0].mean())

@@ -61,9 +61,9 @@ def _runs_at_least(flag: np.ndarray, n: int) -> np.ndarray:
 @dataclasses.dataclass(frozen=True)
 class Event:
     """One alarm: ``channel`` raised at ``detected_at`` (s) and cleared at ``cleared_at`` (s;
-    ``None`` while still on at the end), with the channel's estimated ``size`` over the alarm
-    (the median effectiveness for an actuator, the estimate of largest magnitude for a
-    sensor, in the channel's unit)."""
+    ``None`` while still on at the end), with the channel's estimated ``size`` over the
+    alarm's samples above the threshold (the median effectiveness for an actuator, the
+    estimate of largest magnitude for a sensor, in the channel's unit)."""
 
     channel: str
     kind: str
@@ -107,8 +107,8 @@ def detect(
 ) -> Detection:
     r"""Alarms by threshold and dwell (``dwell``, ``clear_after`` in s; ``clear_after``
     defaults to ``dwell``). ``estimate`` gives each event's size (default: the statistic):
-    for a channel of kind ``"actuator"`` the median over the alarm, otherwise the value of
-    largest magnitude."""
+    for a channel of kind ``"actuator"`` the median over the alarm's samples above the
+    threshold (not the clearing tail), otherwise the value of largest magnitude."""
     t, statistic = _check(t, statistic)
     c = statistic.shape[1]
     threshold = np.broadcast_to(np.asarray(threshold, dtype=float), (c,))
@@ -133,16 +133,19 @@ def detect(
                 on, start = True, k
             elif on and fall[k, j]:
                 on = False
-                events.append(_event(t, j, start, k, channels, kinds, estimate))
+                events.append(_event(t, j, start, k, channels, kinds, estimate, above))
             alarm[k, j] = on
         if on:
-            events.append(_event(t, j, start, None, channels, kinds, estimate))
+            events.append(_event(t, j, start, None, channels, kinds, estimate, above))
     events.sort(key=lambda e: (e.detected_at, e.channel))
     return Detection(t=t, alarm=alarm, channels=tuple(channels), events=tuple(events))
 
 
-def _event(t, j, start, stop, channels, kinds, estimate):
-    during = estimate[start : (len(t) if stop is None else stop), j]
+def _event(t, j, start, stop, channels, kinds, estimate, above):
+    # sized over the samples above the threshold: not the clearing tail, which by
+    # construction lies inside the band
+    span = slice(start, len(t) if stop is None else stop)
+    during = estimate[span, j][above[span, j]]
     if kinds[j] == "actuator":
         size = float(np.median(during))
     else:

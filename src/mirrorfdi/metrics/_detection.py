@@ -4,8 +4,10 @@ A *fault window* is a maximal interval where a channel is faulty. It is *detecte
 channel's alarm is on at some sample in $[a, b + g]$ (``grace`` $g$ allows for the estimate's
 lag), with delay = first such alarm time $- a$ (0 if the alarm was already on); otherwise
 it is *missed*. An event whose detection time lies in no channel window $[a, b + g]$ is a
-*false alarm*. The isolation confusion matrix gives, for each faulty channel (row), the
-fraction of its faulty time during which each channel (column) was in alarm; the row
+*false alarm*; the false-alarm rate pools every channel's false alarms over its own healthy
+time (outside its windows $[a, b + g]$), per hour. The isolation confusion matrix gives,
+for each faulty channel (row), the fraction of its faulty time during which each channel
+(column) was in alarm; the row
 ``"healthy"`` does the same over the time when no channel is faulty.
 """
 
@@ -32,7 +34,8 @@ def detection_metrics(
     grace: float = 0.0,
 ) -> dict:
     """Per channel ``{"windows", "detected", "missed", "delays_s", "max_delay_s",
-    "false_alarms", "alarm_time_healthy_s"}``; totals; and ``"confusion"`` as
+    "false_alarms", "alarm_time_healthy_s", "healthy_time_s"}``; totals (with
+    ``"false_alarms_per_healthy_hour"``, per hour of healthy channel time); and ``"confusion"`` as
     ``{row: {column: fraction}}``. ``alarm`` and ``active`` are boolean (N, c); ``events``
     are `mirrorfdi.decisions.Event` of the same channels."""
     t = np.asarray(t, dtype=float)
@@ -65,6 +68,11 @@ def detection_metrics(
             "false_alarms": len(false),
             "false_alarm_times_s": [e.detected_at for e in false],
             "alarm_time_healthy_s": float((alarm[:, j] & ~active[:, j]).sum() * dt),
+            "healthy_time_s": float(
+                (~np.any([(t >= a) & (t <= b + grace) for a, b in windows], axis=0)).sum() * dt
+                if windows
+                else len(t) * dt
+            ),
         }
     healthy = ~active.any(axis=1)
     rows = {name: active[:, j] for j, name in enumerate(channels)} | {"healthy": healthy}
@@ -75,7 +83,7 @@ def detection_metrics(
         }
         for row, on in rows.items()
     }
-    healthy_hours = float(healthy.sum() * dt) / 3600.0
+    healthy_hours = sum(m["healthy_time_s"] for m in per.values()) / 3600.0
     n_false = sum(m["false_alarms"] for m in per.values())
     return {
         "channels": per,
