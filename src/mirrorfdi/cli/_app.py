@@ -328,6 +328,9 @@ def observe(
     ),
     substeps: int = typer.Option(1, help="Telemetry: observer steps per telemetry sample."),
     window: float = typer.Option(4.0, help="Sliding window of the effectiveness estimate (s)."),
+    smooth: float = typer.Option(
+        0.2, help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none)."
+    ),
     out: Path = typer.Option(..., help="Output folder (created if missing)."),
 ) -> None:
     """Estimate faults with the adaptive observer, co-simulated in closed loop or offline on
@@ -376,7 +379,9 @@ def observe(
                 truth["fs"] != 0.0,
             )
     estimates = run.arrays()
-    eta_hat = effectiveness(estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window)
+    eta_hat = effectiveness(
+        estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window, smooth=smooth
+    )
     np.savez_compressed(out / "estimates.npz", **estimates, eta_hat=eta_hat)
     label = f"{system.value}, {law.value} law, {features.value} features, " + (
         f"scenario {scenario.value}" if telemetry is None else f"telemetry {telemetry.name}"
@@ -405,6 +410,7 @@ def observe(
         "n_samples": int(estimates["t"].size),
         "missing_samples": int(estimates["missing"].sum()),
         "eta_window_s": window,
+        "eta_smooth_s": smooth,
         "observer": {
             **study.OBSERVER_DEFAULTS,
             **(study.LEARNED_OVERRIDES if features is Features.learned else {}),
@@ -436,7 +442,7 @@ def observe(
             state_names=model.state_names,
             eta=truth["eta"],
             eta_hat=eta_hat,
-            eta_lag=window,
+            eta_lag=window + smooth,
         )
         with console.status("Lyapunov monitor"):
             monitor = lyapunov_monitor(

@@ -24,6 +24,7 @@ import pyarrow as pa
 from ..._core.errors import DivergenceError
 from ._reproduce import (
     DECISIONS,
+    ETA_SETTINGS,
     KALMAN,
     METHODS,
     NOISE_STD,
@@ -148,9 +149,7 @@ class CampaignRunner:
                 out.append(dict(row, diverged=True, error=str(err)))
                 continue
             a = run.arrays()
-            eta_hat = effectiveness(
-                a["t"], np.asarray(run.u), a["fa_hat"], window=DECISIONS["eta_window_s"]
-            )
+            eta_hat = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], **ETA_SETTINGS)
             truth = {k: np.asarray(getattr(traj, k)) for k in ("eta", "fa", "fs")}
             stat = fdi_statistics(eta_hat, a["fs_hat"])
             if not np.isfinite(stat).all():

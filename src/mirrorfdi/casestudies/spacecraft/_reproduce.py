@@ -30,6 +30,9 @@ HEALTHY_SENSOR_BAND = 2e-3
 #: One set of decision settings for every method and scenario.
 DECISIONS = {
     "eta_window_s": 4.0,  # sliding window of the effectiveness estimate
+    # s: u and fa_hat averaged over the observer's time constant (1 / 5 1/s) before the
+    # ratio, so that the noise in u does not pull eta_hat towards 1 (docs/decisions.md)
+    "eta_smooth_s": 0.2,
     "dwell_s": 0.25,  # above the threshold this long to raise an alarm
     "clear_after_s": 1.0,  # below it this long to clear one (sinusoidal faults cross zero)
     "arm_after_s": 5.0,  # the observer's start transient (5 mrad initial error) is not a fault
@@ -42,6 +45,8 @@ DECISIONS = {
     "sensor_floor": HEALTHY_SENSOR_BAND,
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
+#: `effectiveness` keywords from `DECISIONS`.
+ETA_SETTINGS = {"window": DECISIONS["eta_window_s"], "smooth": DECISIONS["eta_smooth_s"]}
 #: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
 #: attitude error (5 mrad), exact rates, and sensors that start healthy (1e-8 rad^2: with
 #: 1e-4, as much as the attitude, the filters split the 5 mrad start error between attitude
@@ -150,9 +155,7 @@ def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.
     traj = case.trajectory
     run = from_trajectory(system, obs, traj).raise_if_diverged()
     out = run.arrays()
-    out["eta_hat"] = effectiveness(
-        out["t"], np.asarray(run.u), out["fa_hat"], window=DECISIONS["eta_window_s"]
-    )
+    out["eta_hat"] = effectiveness(out["t"], np.asarray(run.u), out["fa_hat"], **ETA_SETTINGS)
     chosen = scenario(spec.scenario)
     out.update(
         u=np.asarray(run.u),
@@ -282,7 +285,7 @@ def evaluate(r: dict, detection, system) -> dict:
         state_names=system.state_names,
         eta=r["eta"],
         eta_hat=r["eta_hat"],
-        eta_lag=DECISIONS["eta_window_s"],
+        eta_lag=DECISIONS["eta_window_s"] + DECISIONS["eta_smooth_s"],
     )
     active = np.concatenate([r["fa_active"], r["fs_active"]], axis=1)
     det = detection_metrics(
@@ -312,6 +315,7 @@ def evaluate(r: dict, detection, system) -> dict:
         if r["fa_active"].any()
         else None,
         "attitude_rmse": _rms((r["x_hat"] - r["x"])[after, :3]),
+        "rate_rmse": _rms((r["x_hat"] - r["x"])[after, 3:]),
         "yaw_sensor_peak_after_5s": _peak(r["fs_hat"][after, 2]),
         "yaw_sensor_peak_at_s": float(t[after][np.argmax(np.abs(r["fs_hat"][after, 2]))]),
         "yaw_sensor_peak_after_20s": _peak(r["fs_hat"][t >= 20.0, 2]),
@@ -385,7 +389,7 @@ TARGET_RULES = [
     ("max_detection_delay_s", "le", 3.0, "largest detection delay over faulty channels (s)"),
     ("missed_detections", "le", 0, "missed fault windows"),
     ("actuator_rmse_md_over_gd", "lt", 1.0, "actuator fault RMSE, MD / GD"),
-    ("leakage_md_over_gd", "lt", 1.0, "healthy-wheel leakage RMS, MD / GD"),
+    ("leakage_md_over_gd", "lt", 1.0, "leakage RMS of the wheels while healthy, MD / GD"),
 ]
 
 
@@ -421,8 +425,9 @@ def check_targets(clean: dict, noisy: list[dict]) -> list[dict]:
 
 
 def _median(values):
-    values = [v for v in values if v is not None]
-    return float(np.median(values)) if values else None
+    """The median over the seeds, None if any seed has no value (a seed that missed a fault
+    must not drop out of its delay's median)."""
+    return None if not values or any(v is None for v in values) else float(np.median(values))
 
 
 def _below(a, b) -> bool:
@@ -455,6 +460,9 @@ def claims(table: dict) -> list[dict]:
                         "md": md["attitude_rmse"],
                         "gd": gd["attitude_rmse"],
                         "ratio": ratio,
+                        # not in the rule (the paper's figure compares the angles), shown
+                        # because the rates are part of the state too
+                        "rate_ratio": md["rate_rmse"] / gd["rate_rmse"],
                     },
                     "holds": bool(0.8 <= ratio <= 1.25),
                 }
@@ -718,7 +726,8 @@ def _figures(out, results, detections, system, methods, seeds) -> list[str]:
                 ylabel=r"$\hat\eta$",
                 band=0.05,
                 ylim=(-0.1, 1.5),
-                title=f"Scenario {s}: wheel effectiveness (window {DECISIONS['eta_window_s']:g} s) "
+                title=f"Scenario {s}: wheel effectiveness (window {DECISIONS['eta_window_s']:g} s, "
+                f"mean over {DECISIONS['eta_smooth_s']:g} s) "
                 "against the truth +-0.05 (no noise)",
             ),
             f"eta_{s}.png",
@@ -833,8 +842,13 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         "",
     ]
     names = list(next(iter(metrics["thresholds"].values()))["threshold"])
+
+    def shown(c, n):  # a threshold the floor set, not the fault-free runs, is starred
+        calibrated = c["margin"] * c["fault_free_peak_max"][n]
+        return f"{c['threshold'][n]:.3g}" + ("*" if calibrated < c["floor"][n] else "")
+
     rows = [
-        [m.upper()] + [c["threshold"][n] for n in names] + [c["n_runs"]]
+        [m.upper()] + [shown(c, n) for n in names] + [c["n_runs"]]
         for m, c in metrics["thresholds"].items()
     ]
     lines.append(markdown_table(["method"] + names + ["runs"], rows))
@@ -846,7 +860,10 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         f"of the dwell-filtered statistic (with {seeds} calibration runs a per-run "
         f"false-alarm rate of {d['false_alarm_rate_per_run']:g} cannot be resolved: the "
         f"quantile is the largest peak), at least {d['actuator_floor']:g} on the wheels "
-        f"and {d['sensor_floor'] * 1e3:g} mrad on the sensors.",
+        f"and {d['sensor_floor'] * 1e3:g} mrad on the sensors. * the floor, not the "
+        "fault-free runs, sets this threshold (their peak times the margin is below it): "
+        "the floors are the bands that count as no fault, and a fault-free run stays well "
+        "inside them.",
         "",
         "## Events (Scenario B, no noise)",
         "",
@@ -1004,12 +1021,11 @@ def diagnose(
         threshold_source = str(thresholds)
     out.mkdir(parents=True, exist_ok=True)
     obs = method_observer(system, method, trained)
-    window = DECISIONS["eta_window_s"]
 
     def observe(t, y, u):
         run = observe_telemetry(system, obs, t, y, u).raise_if_diverged()
         a = run.arrays()
-        a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], window=window)
+        a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], **ETA_SETTINGS)
         return a, run
 
     say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
@@ -1204,7 +1220,8 @@ def _claim_notes(metrics) -> list[str]:
             side = "lower" if v["ratio"] < 1 else "higher"
             notes.append(
                 f"- {where}: MD's attitude error is {_num(v['ratio'], 1, '.2f')} times GD's, "
-                f"{side} than the band that would count as similar."
+                f"{side} than the band that would count as similar (on the rates, which "
+                f"the rule leaves out, {_num(v['rate_ratio'], 1, '.2f')} times)."
             )
         elif c["claim"].startswith("MD estimates"):
             bad = [
