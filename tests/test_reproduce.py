@@ -83,6 +83,66 @@ def test_bad_telemetry_is_refused_naming_what_is_wrong(recorded, tmp_path):
         read_telemetry(tmp_path / "none.csv", system)
 
 
+def test_broken_files_odd_columns_and_dropped_rows_are_named(recorded, tmp_path):
+    folder, arrays, columns = recorded
+    system = sc.Spacecraft()
+    (tmp_path / "empty.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="cannot read telemetry .*empty.npz as .npz"):
+        read_telemetry(tmp_path / "empty.npz", system)
+    (tmp_path / "cut.npz").write_bytes((folder / "b.npz").read_bytes()[:5000])
+    with pytest.raises(ValueError, match="cannot read telemetry .*cut.npz as .npz"):
+        read_telemetry(tmp_path / "cut.npz", system)
+    # arrays the reader does not use may be anything; the ones it uses must be numbers
+    np.savez(tmp_path / "extra.npz", **arrays, names=np.array(["roll", "pitch"]))
+    assert read_telemetry(tmp_path / "extra.npz", system).y.shape == arrays["y"].shape
+    np.savez(tmp_path / "text.npz", **dict(arrays, y=np.full(arrays["y"].shape, "a")))
+    with pytest.raises(ValueError, match="array 'y' is not numeric"):
+        read_telemetry(tmp_path / "text.npz", system)
+    names = list(columns)
+    twice = pa.Table.from_arrays([pa.array(columns[c]) for c in names + ["roll"]], names + ["roll"])
+    pyarrow.csv.write_csv(twice, tmp_path / "twice.csv")
+    with pytest.raises(ValueError, match=r"the columns \['roll'\] appear more than once"):
+        read_telemetry(tmp_path / "twice.csv", system)
+    # a dropped row is named as such by the reader, with the file, not as a wrong rate
+    dropped = {k: np.delete(v, 300) for k, v in columns.items()}
+    with pytest.raises(ValueError, match=r"dropped.csv must be at a fixed sample rate.*t\[300\] - "
+                       r"t\[299\] = 0.02 s \(2 steps\)"):  # fmt: skip
+        read_telemetry(_write(tmp_path, "dropped.csv", dropped), system)
+    # single-precision time is on the grid it meant, within its own rounding
+    single = pa.table(dict(columns, t=columns["t"].astype(np.float32)))
+    pyarrow.parquet.write_table(single, tmp_path / "t32.parquet")
+    tel = read_telemetry(tmp_path / "t32.parquet", system)
+    np.testing.assert_allclose(tel.t, columns["t"], rtol=0, atol=1e-6)
+    assert tel.sample_step == pytest.approx(0.01, rel=1e-7)
+    # a timestamp column is not seconds
+    stamps = pa.table(
+        dict(columns, t=pa.array((columns["t"] * 1e6).astype("int64"), pa.timestamp("us")))
+    )
+    pyarrow.parquet.write_table(stamps, tmp_path / "stamps.parquet")
+    with pytest.raises(ValueError, match="t must hold seconds as numbers"):
+        read_telemetry(tmp_path / "stamps.parquet", system)
+
+
+def test_diagnose_refuses_degrees_short_files_and_a_file_as_output_before_any_work(
+    recorded, tmp_path
+):
+    folder, _, columns = recorded
+    degrees = _write(tmp_path, "deg.csv", dict(columns, roll=np.degrees(columns["roll"]) + 200))
+    for args, message in (
+        ([str(degrees), "--out", str(tmp_path / "o")], "beyond pi rad; the angles must be in rad"),
+        ([str(_write(tmp_path, "short.csv", {k: v[:300] for k, v in columns.items()})),
+          "--out", str(tmp_path / "o")], "spans 2.99 s; alarms are armed after 5 s"),
+        ([str(folder / "b.csv"), "--out", str(folder / "b.npz")], "exists and is not a folder"),
+        ([str(folder / "b.csv"), "--out", str(tmp_path / "o"), "--calibration-runs", "0"],
+         "'--calibration-runs': Input should be greater than or equal to 1"),
+    ):  # fmt: skip
+        result = runner.invoke(app, ["diagnose", *args])
+        assert result.exit_code != 0
+        said = " ".join((str(result.exception) + result.output).replace("│", " ").split())
+        assert message in said, result.output
+    assert not (tmp_path / "o").exists()  # nothing was started
+
+
 def test_diagnose_finds_the_first_faults_of_scenario_b_in_a_csv(recorded, tmp_path):
     folder, _, _ = recorded
     out = tmp_path / "diag"

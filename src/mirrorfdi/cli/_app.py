@@ -39,6 +39,19 @@ def _root(
     """Fault detection, isolation and identification for control-affine systems."""
 
 
+def _positive(value: float | None) -> float | None:
+    if value is not None and not value > 0:  # also refuses NaN
+        raise typer.BadParameter(f"must be positive, got {value!r}.")
+    return value
+
+
+def _output_folder(out: Path | None) -> Path | None:
+    """Refuse an --out that exists and is not a folder, before any work is done."""
+    if out is not None and out.exists() and not out.is_dir():
+        raise typer.BadParameter(f"{out} exists and is not a folder.")
+    return out
+
+
 class SystemName(enum.StrEnum):
     spacecraft = "spacecraft"
 
@@ -53,11 +66,13 @@ class ScenarioName(enum.StrEnum):
 def simulate(
     system: SystemName = typer.Argument(..., help="Case study to simulate."),
     scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
-    out: Path = typer.Option(..., help="Output folder (created if missing)."),
-    horizon: float = typer.Option(60.0, help="Simulated time (s)."),
-    dt: float = typer.Option(1e-3, help="Integration and sample step (s)."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder (created if missing)."
+    ),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time (s)."),
+    dt: float = typer.Option(1e-3, callback=_positive, help="Integration and sample step (s)."),
     noise: float = typer.Option(
-        0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
+        0.0, min=0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
     ),
     seed: int = typer.Option(0, help="Seed of the measurement noise."),
     elevation_deg: float = typer.Option(35.26439, help="Wheel pyramid elevation (deg)."),
@@ -146,15 +161,21 @@ def isolability(
     ),
     outputs: int = typer.Option(6, help="Measured outputs: 6 (attitude and rates) or 3."),
     variant: Variant = typer.Option(Variant.paper, help="Residue subspaces: paper or decoupled."),
-    out: Path = typer.Option(..., help="Output folder (created if missing)."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder (created if missing)."
+    ),
     tol: float = typer.Option(1e-6, help="Angle (rad) below which a channel is not isolable."),
     window: float | None = typer.Option(
-        None, help="Run the windowed test over a window of this length (s) instead."
+        None,
+        callback=_positive,
+        help="Run the windowed test over a window of this length (s) instead.",
     ),
-    t0: float = typer.Option(20.0, help="Start of the window (s)."),
+    t0: float = typer.Option(20.0, min=0.0, help="Start of the window (s)."),
     loop: Loop = typer.Option(Loop.open, help="Window: inputs replayed (open) or fed back."),
     noise: float = typer.Option(
-        1e-4, help="Window: white-noise std per sample on every output, for the Cramér–Rao bounds."
+        1e-4,
+        callback=_positive,
+        help="Window: white-noise std per sample on every output, for the Cramér–Rao bounds.",
     ),
 ) -> None:
     """Principal-angle isolability along the nominal trajectory (every 0.1 s over 60 s), or
@@ -265,7 +286,9 @@ def train(
         None, help="Training mode (default: the case study's, per-segment basis)."
     ),
     out: Path = typer.Option(
-        ..., help="Output folder: data.npz, actuator/sensor.eqx, metadata.json."
+        ...,
+        callback=_output_folder,
+        help="Output folder: data.npz, actuator/sensor.eqx, metadata.json.",
     ),
 ) -> None:
     """Train the neural fault estimators offline on simulated random fault scenarios."""
@@ -317,21 +340,27 @@ def observe(
         None, help="Learned features: a folder written by `mirrorfdi train` (default: shipped)."
     ),
     noise: float = typer.Option(
-        0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
+        0.0, min=0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
     ),
     seed: int = typer.Option(0, help="Seed of the measurement noise."),
-    horizon: float = typer.Option(60.0, help="Simulated time (s)."),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time (s)."),
     telemetry: Path | None = typer.Option(
         None,
         help="Run offline on this telemetry (.npz with t, y, u_cmd; or .csv / .parquet, "
         "docs/decisions.md) instead of simulating.",
     ),
-    substeps: int = typer.Option(1, help="Telemetry: observer steps per telemetry sample."),
-    window: float = typer.Option(4.0, help="Sliding window of the effectiveness estimate (s)."),
-    smooth: float = typer.Option(
-        0.2, help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none)."
+    substeps: int = typer.Option(1, min=1, help="Telemetry: observer steps per telemetry sample."),
+    window: float = typer.Option(
+        4.0, callback=_positive, help="Sliding window of the effectiveness estimate (s)."
     ),
-    out: Path = typer.Option(..., help="Output folder (created if missing)."),
+    smooth: float = typer.Option(
+        0.2,
+        min=0.0,
+        help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none).",
+    ),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder (created if missing)."
+    ),
 ) -> None:
     """Estimate faults with the adaptive observer, co-simulated in closed loop or offline on
     telemetry; write estimates.npz, estimates.png, metrics.json (and lyapunov.png)."""
@@ -345,6 +374,10 @@ def observe(
 
     study = casestudies.get(system.value)
     model = study.Spacecraft()
+    if smooth > window:
+        raise typer.BadParameter(f"--smooth {smooth:g} s must not exceed --window {window:g} s.")
+    # the file is read and checked before the seconds of gain design
+    tel = None if telemetry is None else read_telemetry(telemetry, model)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with console.status("Designing the observer gain (contraction LMI)"):
@@ -368,7 +401,6 @@ def observe(
             np.asarray(jax.vmap(chosen.sensor_active)(traj.t)),
         )
     else:
-        tel = read_telemetry(telemetry, model)
         t, y, u, input_key, truth = tel.t, tel.y, tel.u, tel.input_kind, tel.truth
         with console.status(f"Observing {telemetry} offline ({t.size} samples, {law.value})"):
             run = observe_telemetry(model, observer, t, y, u, substeps=substeps)
@@ -471,12 +503,14 @@ def observe(
 
 @app.command()
 def reproduce(
-    out: Path = typer.Option(..., help="Output folder: report.md, metrics.json, figures, runs/."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder: report.md, metrics.json, figures, runs/."
+    ),
     methods: str = typer.Option(
         "md,gd,ekf,ukf", help="Comma-separated methods among md, gd, ekf, ukf (md and gd needed)."
     ),
     seeds: int = typer.Option(3, help="Noise seeds per scenario, and fault-free calibration runs."),
-    horizon: float = typer.Option(60.0, help="Simulated time per run (s)."),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time per run (s)."),
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
     ),
@@ -534,16 +568,20 @@ class Method(enum.StrEnum):
 def diagnose(
     file: Path = typer.Argument(..., help="Telemetry: .npz (t, y, u_cmd), .csv or .parquet."),
     system: SystemName = typer.Option(SystemName.spacecraft, help="Model of the telemetry."),
-    out: Path = typer.Option(..., help="Output folder: report.md, diagnosis.json, figures."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder: report.md, diagnosis.json, figures."
+    ),
     method: Method = typer.Option(Method.md, help="Estimator: md, gd, ekf or ukf."),
     thresholds: Path | None = typer.Option(
         None, help="Take the thresholds from a `mirrorfdi reproduce` metrics.json."
     ),
     calibration_runs: int = typer.Option(
-        3, help="Otherwise calibrate on this many fault-free simulated runs at the file's rate."
+        3,
+        min=1,
+        help="Otherwise calibrate on this many fault-free simulated runs at the file's rate.",
     ),
     noise: float = typer.Option(
-        1e-4, help="Measurement-noise std (rad, rad/s) of the calibration runs."
+        1e-4, min=0.0, help="Measurement-noise std (rad, rad/s) of the calibration runs."
     ),
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
@@ -578,16 +616,20 @@ def diagnose(
 
 @app.command()
 def campaign(
-    out: Path = typer.Option(..., help="Campaign folder (resumed when it holds one)."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Campaign folder (resumed when it holds one)."
+    ),
     runs: int = typer.Option(..., help="Random fault runs."),
     methods: str = typer.Option(
         "md,gd,ukf", help="Comma-separated methods among md, gd, ekf, ukf."
     ),
-    calibration_runs: int = typer.Option(8, help="Fault-free runs that calibrate the thresholds."),
+    calibration_runs: int = typer.Option(
+        8, min=1, help="Fault-free runs that calibrate the thresholds."
+    ),
     chunk: int = typer.Option(4, help="Runs per chunk file (the unit that a stop can lose)."),
-    horizon: float = typer.Option(60.0, help="Simulated time per run (s)."),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time per run (s)."),
     seed: int = typer.Option(0, help="Campaign seed: scenarios, noise and mismatch per run."),
-    noise: float = typer.Option(1e-4, help="Measurement-noise std (rad, rad/s)."),
+    noise: float = typer.Option(1e-4, min=0.0, help="Measurement-noise std (rad, rad/s)."),
     mismatch: bool = typer.Option(
         True, help="Plant differs from the models: inertia, axes, wheel momentum."
     ),

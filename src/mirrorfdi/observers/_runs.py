@@ -18,6 +18,7 @@ from .._core.precision import require_x64
 from ..simulation import Trajectory
 from ..systems import AbstractControlAffineSystem, validate_system
 from ._adaptive import AdaptiveObserver, ObserverState
+from ._telemetry import check_fixed_rate
 
 #: Arrays of ``estimates.npz``, with their meaning.
 ESTIMATE_ARRAYS = {
@@ -111,20 +112,9 @@ def _check_telemetry(system, t, y, u, substeps):
     if not np.isfinite(t).all():
         k = int(np.argmin(np.isfinite(t)))
         raise ValueError(f"telemetry t must be finite: t[{k}] = {t[k]}.")
-    steps = np.diff(t)
-    delta = (t[-1] - t[0]) / (n - 1)
-    if not delta > 0:
+    if not (t[-1] - t[0]) > 0:
         raise ValueError("telemetry t must increase.")
-    # Timestamps written as t0 + k delta carry rounding of a few ulps of |t|; anything more
-    # than a millionth of a sample is a different sample rate or a dropped sample.
-    off = np.abs(steps - delta) > 1e-6 * delta + 8 * np.finfo(float).eps * np.abs(t[1:])
-    if off.any():
-        k = int(np.argmax(off))
-        raise ValueError(
-            f"telemetry must be at a fixed sample rate: the mean step is {delta:.9g} s but "
-            f"t[{k + 1}] - t[{k}] = {steps[k]:.9g} s. Resample it, or mark missing samples "
-            "as NaN rows of y and u instead of removing them."
-        )
+    delta = check_fixed_rate(t, "telemetry")
     missing = ~(np.isfinite(y).all(1) & np.isfinite(u).all(1))
     if missing[0]:
         raise ValueError("the first telemetry row (t[0]) has NaN in y or u: nothing to hold.")

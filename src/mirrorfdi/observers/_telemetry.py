@@ -17,6 +17,7 @@ an irregular sample rate.
 """
 
 import dataclasses
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -58,22 +59,38 @@ class Telemetry:
 
 
 def _read_npz(path, system):
-    try:
-        data = np.load(path)
-    except (OSError, ValueError) as err:
-        raise ValueError(f"cannot read telemetry {path} as .npz: {err}") from err
-    with data:
-        keys = set(data.files)
-        missing = {"t", "y"} - keys
-        if missing or not keys & {"u_cmd", "u_applied"}:
-            raise ValueError(
-                f"telemetry {path} must hold arrays t, y and u_cmd (or u_applied); it holds "
-                f"{sorted(keys)}."
-            )
-        kind = "u_cmd" if "u_cmd" in keys else "u_applied"
-        arrays = {k: np.asarray(data[k], dtype=float) for k in keys}
+    # the file handle is ours, so that a file NumPy cannot parse is still closed
+    with open(path, "rb") as handle:
+        try:
+            data = np.load(handle)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            detail = str(err) or type(err).__name__  # an empty file raises a bare EOFError
+            raise ValueError(f"cannot read telemetry {path} as .npz: {detail}") from err
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError(f"telemetry {path} holds one array, not the arrays of an .npz.")
+        with data:
+            keys = set(data.files)
+            missing = {"t", "y"} - keys
+            if missing or not keys & {"u_cmd", "u_applied"}:
+                raise ValueError(
+                    f"telemetry {path} must hold arrays t, y and u_cmd (or u_applied); it "
+                    f"holds {sorted(keys)}."
+                )
+            kind = "u_cmd" if "u_cmd" in keys else "u_applied"
+            used = ["y", kind]
+            used += ["x", "eta", "fa", "fs"] if {"x", "eta", "fa", "fs"} <= keys else []
+
+            def numeric(key):  # only the arrays used are converted; others may be anything
+                try:
+                    return np.asarray(data[key], dtype=float)
+                except (TypeError, ValueError) as err:
+                    raise ValueError(
+                        f"telemetry {path}: array {key!r} is not numeric ({err})."
+                    ) from err
+
+            arrays = {k: numeric(k) for k in used} | {"t": np.asarray(data["t"])}
     truth = None
-    if {"x", "eta", "fa", "fs"} <= keys:
+    if "x" in arrays:
         truth = {k: arrays[k] for k in ("x", "eta", "fa", "fs")}
         bad = [k for k, v in truth.items() if v.shape[:1] != arrays["t"].shape]
         if bad:
@@ -96,7 +113,11 @@ def _read_table(path, system):
     except Exception as err:  # pyarrow raises its own error types per format
         raise ValueError(f"cannot read telemetry {path}: {err}") from err
     outputs, inputs = telemetry_columns(system)
-    found = set(table.column_names)
+    names = table.column_names
+    twice = sorted({c for c in names if names.count(c) > 1})
+    if twice:
+        raise ValueError(f"telemetry {path}: the columns {twice} appear more than once.")
+    found = set(names)
     absent = [c for c in ["t", *outputs, *inputs] if c not in found]
     if absent:
         raise ValueError(
@@ -112,7 +133,39 @@ def _read_table(path, system):
 
     y = np.stack([col(c) for c in outputs], axis=1)
     u = np.stack([col(c) for c in inputs], axis=1)
-    return col("t"), y, u, "u_cmd", None
+    return table.column("t").to_numpy(zero_copy_only=False), y, u, "u_cmd", None
+
+
+def _seconds(t: np.ndarray, path) -> tuple[np.ndarray, float]:
+    """The time column as float64 seconds, and the relative precision it was stored with."""
+    if not (np.issubdtype(t.dtype, np.floating) or np.issubdtype(t.dtype, np.integer)):
+        raise ValueError(
+            f"telemetry {path}: t must hold seconds as numbers, got values of type {t.dtype} "
+            "(store a timestamp column as seconds since the first sample)."
+        )
+    precision = np.finfo(t.dtype).eps if np.issubdtype(t.dtype, np.floating) else 0.0
+    return t.astype(float), max(float(precision), float(np.finfo(float).eps))
+
+
+def check_fixed_rate(t: np.ndarray, where: str, precision: float = np.finfo(float).eps) -> float:
+    """The sample step of increasing times ``t`` (s), or an error naming the first step that
+    is not it. Timestamps written as t0 + k delta carry rounding of a unit of ``precision``
+    times |t| each, so a step (and the typical step it is compared with) of a few; anything
+    more than a millionth of a sample besides is a different sample rate or a dropped
+    sample."""
+    steps = np.diff(t)
+    typical = float(np.median(steps))  # a dropped sample must not move the reference
+    rounding = 8 * precision * float(np.max(np.abs(t)))
+    off = np.abs(steps - typical) > 1e-6 * typical + rounding
+    if off.any():
+        k = int(np.argmax(off))
+        raise ValueError(
+            f"{where} must be at a fixed sample rate: the typical step is {typical:.9g} s but "
+            f"t[{k + 1}] - t[{k}] = {steps[k]:.9g} s ({steps[k] / typical:.3g} steps). "
+            "Resample it, or mark missing samples as NaN rows of y and u instead of removing "
+            "them."
+        )
+    return float((t[-1] - t[0]) / (len(t) - 1))
 
 
 def read_telemetry(
@@ -131,6 +184,7 @@ def read_telemetry(
         raise ValueError(f"telemetry {path}: expected a .npz, .csv or .parquet file.")
     if t.ndim != 1 or len(t) < 2:
         raise ShapeError(f"telemetry {path}: t must have shape (N,) with N >= 2, got {t.shape}.")
+    t, precision = _seconds(t, path)
     for name, a, width in (("y", y, system.n_outputs), ("u", u, system.n_inputs)):
         if a.shape != (len(t), width):
             raise ShapeError(
@@ -146,6 +200,9 @@ def read_telemetry(
             f"telemetry {path}: time must increase, but t[{k + 1}] = {t[k + 1]:.9g} s follows "
             f"t[{k}] = {t[k]:.9g} s."
         )
+    delta = check_fixed_rate(t, f"telemetry {path}", precision)
+    if precision > np.finfo(float).eps:  # stored in single precision: on the grid it meant
+        t = t[0] + delta * np.arange(len(t))
     tel = Telemetry(t=t, y=y, u=u, input_kind=kind, truth=truth, path=path)
     missing = tel.missing
     if missing[0]:

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._core.errors import DivergenceError
+
 NOISE_STD = 1e-4  # rad on attitude, rad/s on rates (SPEC 7)
 METHODS = ("md", "gd", "ekf", "ukf")
 #: Record every 10th 1 ms sample (100 Hz): what the decisions, metrics and figures use.
@@ -1007,6 +1009,22 @@ def diagnose(
             f"telemetry {path} is sampled every {step:.9g} s; the case study needs a whole "
             f"multiple of its {DT:g} s step to calibrate at the same rate."
         )
+    span = float(tel.t[-1] - tel.t[0])
+    if span <= DECISIONS["arm_after_s"]:
+        raise ValueError(
+            f"telemetry {path} spans {span:.6g} s; alarms are armed after "
+            f"{DECISIONS['arm_after_s']:g} s (the observer's start transient), so it must be "
+            "longer than that."
+        )
+    if calibration_runs < 1:
+        raise ValueError(f"calibration_runs must be at least 1, got {calibration_runs}.")
+    attitude = np.abs(tel.y[:, :3])
+    if np.nanmax(attitude) > np.pi + 0.1:  # a margin for noise around a wrapped angle
+        k = int(np.nanargmax(attitude.max(axis=1)))
+        raise ValueError(
+            f"telemetry {path}: an attitude of {np.nanmax(attitude):.4g} at t = {tel.t[k]:.6g} s "
+            "is beyond pi rad; the angles must be in rad (degrees?)."
+        )
     names, _ = channels(system)
     threshold_source = None
     if thresholds is not None:
@@ -1023,7 +1041,13 @@ def diagnose(
     obs = method_observer(system, method, trained)
 
     def observe(t, y, u):
-        run = observe_telemetry(system, obs, t, y, u).raise_if_diverged()
+        try:
+            run = observe_telemetry(system, obs, t, y, u).raise_if_diverged()
+        except DivergenceError as err:
+            raise DivergenceError(
+                f"{err} Check the telemetry's units: t in s, angles in rad, rates in rad/s, "
+                "torques in N m."
+            ) from err
         a = run.arrays()
         a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], **ETA_SETTINGS)
         return a, run
