@@ -305,6 +305,21 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     for figure in metrics["figures"]:
         assert (out / figure).is_file() and f"({figure})" in report
     assert "Why GD spreads" in report and "| claim |" in report
+    # a threshold is starred exactly when the floor, not margin x fault-free peak, set it
+    table = report.split("## Thresholds\n\n", 1)[1].split("\n\n", 1)[0].splitlines()[2:]
+    for row, (method, cal) in zip(table, metrics["thresholds"].items()):
+        cells = [c.strip() for c in row.strip("|").split("|")][1:-1]
+        for cell, name in zip(cells, cal["threshold"]):
+            floored = cal["margin"] * cal["fault_free_peak_max"][name] < cal["floor"][name]
+            assert cell.endswith("*") == floored, (method, name, cell)
+    # the state-error claim also shows the rates' RMSE ratio, from the raw files
+    a_md, a_gd = (np.load(out / "runs" / f"A-{m}" / "estimates.npz") for m in ("md", "gd"))
+    a_truth = np.load(out / "runs" / "A-md" / "truth.npz")
+    after = a_truth["t"] >= 5.0
+    rates = [np.sqrt(np.mean((e["x_hat"] - a_truth["x"])[after, 3:] ** 2)) for e in (a_md, a_gd)]
+    claim = next(c for c in metrics["claims"] if c["scenario"] == "A" and c["condition"] == "clean"
+                 and c["claim"].startswith("similar"))  # fmt: skip
+    assert claim["values"]["rate_ratio"] == pytest.approx(rates[0] / rates[1])
     # with the features shared by all wheels GD's gradient has no component along the
     # wheels' null direction, so n^T fa_hat stays at its start, 0, to rounding (measured
     # 3e-16 N m over 60 s); each wheel on its own torque lets it move
