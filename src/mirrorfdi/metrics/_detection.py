@@ -7,8 +7,8 @@ it is *missed*. An event whose detection time lies in no channel window $[a, b +
 *false alarm*; the false-alarm rate pools every channel's false alarms over its own healthy
 time (outside its windows $[a, b + g]$), per hour. The isolation confusion matrix gives,
 for each faulty channel (row), the fraction of its faulty time during which each channel
-(column) was in alarm; the row
-``"healthy"`` does the same over the time when no channel is faulty.
+(column) was in alarm; the row ``"healthy"`` does the same over the time when no channel
+is faulty.
 """
 
 import numpy as np
@@ -35,9 +35,9 @@ def detection_metrics(
 ) -> dict:
     """Per channel ``{"windows", "detected", "missed", "delays_s", "max_delay_s",
     "false_alarms", "alarm_time_healthy_s", "healthy_time_s"}``; totals (with
-    ``"false_alarms_per_healthy_hour"``, per hour of healthy channel time); and ``"confusion"`` as
-    ``{row: {column: fraction}}``. ``alarm`` and ``active`` are boolean (N, c); ``events``
-    are `mirrorfdi.decisions.Event` of the same channels."""
+    ``"false_alarms_per_healthy_hour"``, per hour of healthy channel time); and
+    ``"confusion"`` as ``{row: {column: fraction}}``. ``alarm`` and ``active`` are boolean
+    (N, c); ``events`` are `mirrorfdi.decisions.Event` of the same channels."""
     t = np.asarray(t, dtype=float)
     alarm, active = np.asarray(alarm, dtype=bool), np.asarray(active, dtype=bool)
     if alarm.shape != active.shape or alarm.shape != (t.shape[0], len(channels)):
