@@ -87,6 +87,22 @@ def test_bad_input_gives_one_clear_line(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_bad_options_and_files_are_refused_before_any_work(tmp_path):
+    for args, message in (
+        (["simulate", "spacecraft", "--horizon", "0"], "must be positive, got 0.0"),
+        (["simulate", "spacecraft", "--dt", "-1e-3"], "must be positive, got -0.001"),
+        (["simulate", "spacecraft", "--noise", "-1"], "Input should be greater than or equal to 0"),
+        (["observe", "spacecraft", "--window", "0"], "must be positive, got 0.0"),
+        (["observe", "spacecraft", "--telemetry", str(tmp_path / "none.npz")], "does not exist"),
+    ):
+        result = runner.invoke(app, [*args, "--out", str(tmp_path / "o")])
+        assert result.exit_code != 0
+        said = " ".join((str(result.exception) + result.output).replace("│", " ").split())
+        assert message in said, result.output
+    # the missing telemetry file is refused before the output folder is made
+    assert not (tmp_path / "o").exists()
+
+
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("mirrorfdi ")
