@@ -1,4 +1,4 @@
-"""Small models with known answers, shared by the tests."""
+"""Small models with known answers, and other helpers shared by the tests."""
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -108,3 +108,9 @@ class ModelCopy(AbstractObserver):
 
         zero = jnp.zeros(system.n_actuator_faults, dtype=state.dtype)
         return RK4().step(lambda _t, x: system.dynamics(x, u, zero), 0.0, state, dt)
+
+
+def cli_said(result) -> str:
+    """What a CLI run reported (its exception and output), with rich's box borders and line
+    wrapping undone, so that a message can be matched as one line."""
+    return " ".join((str(result.exception) + result.output).replace("│", " ").split())

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from helpers import cli_said
 from mirrorfdi import ConfigurationError
 from mirrorfdi.cli._app import app
 
@@ -97,8 +98,7 @@ def test_bad_options_and_files_are_refused_before_any_work(tmp_path):
     ):
         result = runner.invoke(app, [*args, "--out", str(tmp_path / "o")])
         assert result.exit_code != 0
-        said = " ".join((str(result.exception) + result.output).replace("│", " ").split())
-        assert message in said, result.output
+        assert message in cli_said(result), result.output
     # the missing telemetry file is refused before the output folder is made
     assert not (tmp_path / "o").exists()
 

@@ -9,6 +9,7 @@ import pyarrow.parquet
 import pytest
 from typer.testing import CliRunner
 
+from helpers import cli_said
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.cli._app import app
@@ -138,8 +139,7 @@ def test_diagnose_refuses_degrees_short_files_and_a_file_as_output_before_any_wo
     ):  # fmt: skip
         result = runner.invoke(app, ["diagnose", *args])
         assert result.exit_code != 0
-        said = " ".join((str(result.exception) + result.output).replace("│", " ").split())
-        assert message in said, result.output
+        assert message in cli_said(result), result.output
     assert not (tmp_path / "o").exists()  # nothing was started
 
 
