@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from helpers import cli_said
 from mirrorfdi import ConfigurationError
+from mirrorfdi.casestudies import spacecraft
 from mirrorfdi.cli._app import app
 
 runner = CliRunner()
@@ -192,6 +193,9 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
     }.items():
         assert est[name].shape == shape, name
     summary = json.loads((out / "metrics.json").read_text())
+    # without --window / --smooth, the effectiveness settings the reproduction decides on
+    eta = {"window": summary["eta_window_s"], "smooth": summary["eta_smooth_s"]}
+    assert eta == spacecraft.ETA_SETTINGS
     wheel3 = summary["metrics"]["actuators"]["wheel 3"]
     assert wheel3["fault_time_s"] == pytest.approx(2.001)  # wheel 3 faulty from 10 s
     assert summary["metrics"]["actuators"]["wheel 2"]["rmse_fault"] is None  # from 20 s

@@ -350,13 +350,17 @@ def observe(
         "docs/decisions.md) instead of simulating.",
     ),
     substeps: int = typer.Option(1, min=1, help="Telemetry: observer steps per telemetry sample."),
-    window: float = typer.Option(
-        4.0, callback=_positive, help="Sliding window of the effectiveness estimate (s)."
+    window: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="Sliding window of the effectiveness estimate (s; default: the case study's "
+        "decision setting, 4 s for the spacecraft).",
     ),
-    smooth: float = typer.Option(
-        0.2,
+    smooth: float | None = typer.Option(
+        None,
         min=0.0,
-        help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none).",
+        help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none; "
+        "default: the case study's, 0.2 s for the spacecraft).",
     ),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder (created if missing)."
@@ -374,6 +378,8 @@ def observe(
 
     study = casestudies.get(system.value)
     model = study.Spacecraft()
+    window = study.ETA_SETTINGS["window"] if window is None else window
+    smooth = study.ETA_SETTINGS["smooth"] if smooth is None else smooth
     if smooth > window:
         raise typer.BadParameter(f"--smooth {smooth:g} s must not exceed --window {window:g} s.")
     # the file is read and checked before the seconds of gain design

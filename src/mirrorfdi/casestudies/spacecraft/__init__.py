@@ -713,5 +713,6 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
 
 
 from ._campaign import campaign as campaign  # noqa: E402
+from ._reproduce import ETA_SETTINGS as ETA_SETTINGS  # noqa: E402
 from ._reproduce import diagnose as diagnose  # noqa: E402
 from ._reproduce import reproduce as reproduce  # noqa: E402
