@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from mirrorfdi import ShapeError
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.decisions import effectiveness
-from mirrorfdi.metrics import estimation_metrics
+from mirrorfdi.metrics import estimation_metrics, worst_interval
 from mirrorfdi.observers import (
     fit_envelope,
     from_trajectory,
@@ -211,6 +211,43 @@ def test_metrics_against_hand_computed_values():
     assert w["eta_time_to_band_0.1_s"] == pytest.approx(0.5)
     assert m["sensors"]["s"]["rmse_fault"] is None
     assert m["states"]["q"]["rmse"] == pytest.approx(1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 1e3), min_size=2, max_size=60),
+    st.integers(1, 70),
+    st.sampled_from([0.01, 0.1, 0.5]),
+)
+def test_worst_interval_is_the_best_of_every_window_on_the_grid(e2, n, dt):
+    # t_k = k dt as the simulator writes it (products, rounding included); a window of n
+    # steps holds n samples, t_a <= t_k < t_a + n dt, fewer where it runs past the end
+    e2 = np.asarray(e2)
+    t = np.arange(e2.size) * dt
+    start, share = worst_interval(t, e2, n * dt)
+    sums = [e2[k : k + n].sum() for k in range(e2.size)]
+    best = int(np.argmax(sums))
+    total = e2.sum()
+    assert share == pytest.approx(sums[best] / total if total > 0 else 0.0, rel=1e-12)
+    assert 0.0 <= share <= 1.0 + 1e-12
+    if total > 0:  # the start found holds that share (ties may pick another start)
+        k = int(round(start / dt))
+        assert e2[k : k + n].sum() == pytest.approx(sums[best], rel=1e-12)
+
+
+def test_worst_interval_finds_a_transient_and_refuses_bad_input():
+    t = np.arange(6001) * 0.01
+    e2 = np.full(t.shape, 1e-6)
+    e2[(t >= 20.0) & (t < 20.5)] = 1e-3  # 50 samples carry 50e-3 of 50e-3 + 5951e-6
+    start, share = worst_interval(t, e2, 1.0)
+    assert 19.5 - 1e-9 <= start <= 20.0 + 1e-9
+    assert share == pytest.approx((50e-3 + 50e-6) / (50e-3 + 5951e-6))
+    with pytest.raises(ValueError, match="width must be positive"):
+        worst_interval(t, e2, 0.0)
+    with pytest.raises(ValueError, match="non-negative"):
+        worst_interval(t, -e2, 1.0)
+    with pytest.raises(ShapeError, match="same shape"):
+        worst_interval(t, e2[:-1], 1.0)
 
 
 def test_envelope_of_an_exponential_is_the_exponential():

@@ -320,6 +320,22 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     claim = next(c for c in metrics["claims"] if c["scenario"] == "A" and c["condition"] == "clean"
                  and c["claim"].startswith("similar"))  # fmt: skip
     assert claim["values"]["rate_ratio"] == pytest.approx(rates[0] / rates[1])
+    # where MD's actuator-fault error concentrates on B: every 1 s window, by brute force
+    e2 = {}
+    for m in ("md", "gd"):
+        runs = [np.load(out / "runs" / f"B-{m}" / f) for f in ("estimates.npz", "truth.npz")]
+        e2[m] = np.sum((runs[0]["fa_hat"] - runs[1]["fa"]) ** 2, axis=1)
+    n = round(rep.WORST_INTERVAL_S / 0.01)  # samples recorded every 0.01 s
+    sums = [e2["md"][k : k + n].sum() for k in range(e2["md"].size)]
+    k = int(np.argmax(sums))
+    v = metrics["target_values_per_run"]["B-md"]
+    assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)
+    assert v["actuator_error_share_md"] == pytest.approx(sums[k] / e2["md"].sum())
+    assert v["actuator_error_share_gd"] == pytest.approx(e2["gd"][k : k + n].sum() / e2["gd"].sum())
+    outside = [np.delete(e2[m], np.s_[k : k + n]).sum() for m in ("md", "gd")]
+    assert v["actuator_rmse_md_over_gd_outside_it"] == pytest.approx(
+        np.sqrt(outside[0] / outside[1])
+    )
     # with the features shared by all wheels GD's gradient has no component along the
     # wheels' null direction, so n^T fa_hat stays at its start, 0, to rounding (measured
     # 3e-16 N m over 60 s); each wheel on its own torque lets it move

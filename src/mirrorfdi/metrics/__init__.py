@@ -4,5 +4,6 @@ and Markdown tables of them."""
 from ._detection import detection_metrics as detection_metrics
 from ._detection import fault_windows as fault_windows
 from ._estimation import estimation_metrics as estimation_metrics
+from ._estimation import worst_interval as worst_interval
 from ._tables import fmt as fmt
 from ._tables import markdown_table as markdown_table

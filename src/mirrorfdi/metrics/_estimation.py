@@ -9,6 +9,7 @@ channel has no such time.
 """
 
 import numpy as np
+from jaxtyping import Float
 
 from .._core.errors import ShapeError
 
@@ -119,3 +120,34 @@ def estimation_metrics(
     err = arrays["x_hat"] - arrays["x"]
     states = {name: {"rmse": _rms(err[:, i])} for i, name in enumerate(state_names)}
     return {"actuators": actuators, "sensors": sensors, "states": states}
+
+
+def worst_interval(
+    t: Float[np.ndarray, " N"], squared_error: Float[np.ndarray, " N"], width: float
+) -> tuple[float, float]:
+    r"""Where an error concentrates: the start $t_a$ (s) of the interval
+    $[t_a, t_a + \text{width})$ that holds the largest share of $\sum_k e_k^2$, and that
+    share (0 to 1; 0 for an error that is zero throughout).
+
+    ``squared_error`` (N,) is per sample, on the uniform grid ``t`` (N,). An RMSE dominated
+    by one transient reads very differently from one spread over the run; this tells them
+    apart.
+    """
+    t, e2 = np.asarray(t, dtype=float), np.asarray(squared_error, dtype=float)
+    if t.ndim != 1 or e2.shape != t.shape or t.size < 2:
+        raise ShapeError(
+            f"expected t and squared_error of the same shape (N,), N >= 2; got {t.shape}, "
+            f"{e2.shape}."
+        )
+    if not width > 0:
+        raise ValueError(f"width must be positive (s), got {width!r}.")
+    if np.any(e2 < 0) or not np.all(np.isfinite(e2)):
+        raise ValueError("squared_error must be finite and non-negative.")
+    total = e2.sum()
+    # samples k with t_a <= t_k < t_a + width, for every start t_a on the grid (a sample
+    # within a millionth of a step of the end is the end: grid times carry rounding)
+    stop = np.searchsorted(t, t + width - 1e-6 * (t[1] - t[0]), side="left")
+    c = np.concatenate([[0.0], np.cumsum(e2)])
+    inside = c[stop] - c[np.arange(t.size)]
+    k = int(np.argmax(inside))
+    return float(t[k]), float(inside[k] / total) if total > 0 else 0.0

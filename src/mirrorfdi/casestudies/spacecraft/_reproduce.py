@@ -333,8 +333,11 @@ def evaluate(r: dict, detection, system) -> dict:
     }
 
 
-def targets_of_run(r: dict, ev: dict, gd_ev: dict | None) -> dict[str, float | None]:
-    """The values the issue's Scenario-B targets are stated on, for one MD run."""
+def targets_of_run(
+    r: dict, ev: dict, gd_ev: dict | None, gd_run: dict | None = None
+) -> dict[str, float | None]:
+    """The values the issue's Scenario-B targets are stated on, for one MD run (``gd_ev``
+    and ``gd_run``: GD's evaluation and arrays on the same run, for the MD / GD ratios)."""
     t = r["t"]
     out = {}
 
@@ -369,7 +372,35 @@ def targets_of_run(r: dict, ev: dict, gd_ev: dict | None) -> dict[str, float | N
         s, g = ev["summary"], gd_ev["summary"]
         out["actuator_rmse_md_over_gd"] = s["actuator_fault_rmse"] / g["actuator_fault_rmse"]
         out["leakage_md_over_gd"] = s["healthy_wheel_leakage_rms"] / g["healthy_wheel_leakage_rms"]
+    if gd_run is not None:
+        out.update(_actuator_error_concentration(t, r, gd_run))
     return out
+
+
+#: s: the interval over which the report looks for a transient that dominates an RMSE
+WORST_INTERVAL_S = 1.0
+
+
+def _actuator_error_concentration(t, md: dict, gd: dict) -> dict[str, float]:
+    """Where MD's squared actuator-fault error concentrates (the `WORST_INTERVAL_S` that
+    holds most of it), how much of GD's falls there, and the RMSE ratio outside it."""
+    from ...metrics import worst_interval
+    from . import MAX_WHEEL_TORQUE
+
+    md_e2, gd_e2 = (np.sum((run["fa_hat"] - run["fa"]) ** 2, axis=1) for run in (md, gd))
+    start, share = worst_interval(t, md_e2, WORST_INTERVAL_S)
+    half_step = 0.5 * (t[1] - t[0])
+    inside = (t >= start - half_step) & (t < start + WORST_INTERVAL_S - half_step)
+    limit = MAX_WHEEL_TORQUE * (1.0 - 1e-9)
+    return {
+        "actuator_error_worst_interval_from_s": start,
+        "actuator_error_worst_interval_saturated": bool(np.any(np.abs(md["u"][inside]) >= limit)),
+        "actuator_error_share_md": share,
+        "actuator_error_share_gd": float(gd_e2[inside].sum() / gd_e2.sum()),
+        "actuator_rmse_md_over_gd_outside_it": float(
+            np.sqrt(md_e2[~inside].sum() / gd_e2[~inside].sum())
+        ),
+    }
 
 
 #: (key, rule, limit) of each target; rule "le": value <= limit.
@@ -631,6 +662,7 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
             results[s],
             evaluations[s],
             evaluations[dataclasses.replace(s, method="gd")],
+            results[dataclasses.replace(s, method="gd")],
         )
         for s in md_b
     ]
@@ -1211,6 +1243,8 @@ def _target_notes(metrics) -> list[str]:
         if key == "healthy_wheel_alarms":
             times = "; ".join(_after_event(x) for x in v["healthy_wheel_alarms_at_s"])
             notes.append(f"- {row['what']}: raised at {times}.{_healthy_alarms_elsewhere(metrics)}")
+        elif key == "actuator_rmse_md_over_gd" and "actuator_error_share_md" in v:
+            notes.append(f"- {row['what']}: {_num(v[key])} against < 1. {_concentration(v)}")
         elif key + "_at_s" in v:
             at = _after_event(v[key + "_at_s"])
             notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}.")
@@ -1232,6 +1266,22 @@ def _target_notes(metrics) -> list[str]:
         )
         return [head, "", *notes, "", tail, ""]
     return [head, "", *notes, ""]
+
+
+def _concentration(v) -> str:
+    """Where MD's actuator-fault error concentrates, from `_actuator_error_concentration`."""
+    start = v["actuator_error_worst_interval_from_s"]
+    saturated = (
+        " (the wheel torques reach their limit in it)"
+        if v["actuator_error_worst_interval_saturated"]
+        else ""
+    )
+    return (
+        f"{v['actuator_error_share_md']:.0%} of MD's squared actuator-fault error "
+        f"(of GD's: {v['actuator_error_share_gd']:.0%}) falls in the {WORST_INTERVAL_S:g} s "
+        f"from {_after_event(start)}{saturated}; outside it MD's RMSE is "
+        f"{_num(v['actuator_rmse_md_over_gd_outside_it'], 1, '.2f')} times GD's."
+    )
 
 
 def _claim_notes(metrics) -> list[str]:
@@ -1267,6 +1317,10 @@ def _claim_notes(metrics) -> list[str]:
                     f"{_num(ratio, 1, '.2f')} times GD's (see why GD spreads a one-wheel "
                     "fault, below)."
                 )
+            if c["scenario"] == "B" and c["condition"] == "clean":
+                v_b = metrics["target_values_per_run"].get("B-md", {})
+                if "actuator_error_share_md" in v_b and "actuator-fault RMSE" in bad:
+                    note += " " + _concentration(v_b)
             notes.append(note)
         else:
             why = []
