@@ -320,6 +320,17 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     claim = next(c for c in metrics["claims"] if c["scenario"] == "A" and c["condition"] == "clean"
                  and c["claim"].startswith("similar"))  # fmt: skip
     assert claim["values"]["rate_ratio"] == pytest.approx(rates[0] / rates[1])
+    # the body-torque and null-direction parts of the actuator error add up to the error per
+    # wheel: the pyramid's A A^T = 4/3 I, so |A e|^2 = 4/3 (|e|^2 - (n.e)^2) at each sample
+    for m, e in (("md", a_md), ("gd", a_gd)):
+        s = metrics["summary"][f"A-{m}-clean"]
+        wheel_ms = np.mean(np.sum((e["fa_hat"] - a_truth["fa"])[after] ** 2, axis=1))
+        body_ms = 3 * s["body_torque_error_rms"] ** 2
+        assert body_ms == pytest.approx(4 / 3 * (wheel_ms - s["null_direction_error_rms"] ** 2))
+    body = metrics["summary"]["A-md-clean"]["body_torque_error_rms"]
+    assert claim["values"]["body_torque_ratio"] == pytest.approx(
+        body / metrics["summary"]["A-gd-clean"]["body_torque_error_rms"]
+    )
     # where MD's actuator-fault error concentrates on B: every 1 s window, by brute force
     e2 = {}
     for m in ("md", "gd"):

@@ -301,6 +301,7 @@ def evaluate(r: dict, detection, system) -> dict:
     after = t >= SETTLE_S
     healthy_a = ~r["fa_active"]
     null = np.array([1.0, -1.0, 1.0, -1.0]) / 2.0  # the wheels' null direction (A n = 0)
+    fa_error = (r["fa_hat"] - r["fa"])[after]
     summary = {
         "actuator_fault_rmse": _rms(r["fa_hat"] - r["fa"]),
         "healthy_wheel_leakage_rms": _rms(r["fa_hat"][healthy_a]),
@@ -318,6 +319,11 @@ def evaluate(r: dict, detection, system) -> dict:
         else None,
         "attitude_rmse": _rms((r["x_hat"] - r["x"])[after, :3]),
         "rate_rmse": _rms((r["x_hat"] - r["x"])[after, 3:]),
+        # what the state sees of the actuator-fault error: the body torque A (fa_hat - fa)
+        # (N m, per axis, after 5 s like the state errors), and what it does not: the part
+        # along the null direction, which moves nothing
+        "body_torque_error_rms": _rms(fa_error @ np.asarray(system.axes).T),
+        "null_direction_error_rms": _rms(fa_error @ null),
         "yaw_sensor_peak_after_5s": _peak(r["fs_hat"][after, 2]),
         "yaw_sensor_peak_at_s": float(t[after][np.argmax(np.abs(r["fs_hat"][after, 2]))]),
         "yaw_sensor_peak_after_20s": _peak(r["fs_hat"][t >= 20.0, 2]),
@@ -496,6 +502,12 @@ def claims(table: dict) -> list[dict]:
                         # not in the rule (the paper's figure compares the angles), shown
                         # because the rates are part of the state too
                         "rate_ratio": md["rate_rmse"] / gd["rate_rmse"],
+                        # why (also not in the rule): the state sees the actuator-fault
+                        # error only through the body torque
+                        "body_torque_ratio": md["body_torque_error_rms"]
+                        / gd["body_torque_error_rms"],
+                        "md_null_direction_error": md["null_direction_error_rms"],
+                        "gd_null_direction_error": gd["null_direction_error_rms"],
                     },
                     "holds": bool(0.8 <= ratio <= 1.25),
                 }
@@ -1284,6 +1296,21 @@ def _concentration(v) -> str:
     )
 
 
+def _body_torque_note(v) -> str:
+    """Why the state errors differ: the state sees the actuator-fault error only through
+    the body torque, and not along the wheels' null direction."""
+    ratio = v.get("body_torque_ratio")
+    if ratio is None:
+        return ""
+    return (
+        " The state sees the actuator-fault error only through the body torque "
+        f"A (fa_hat - fa), and there MD's is {_num(ratio, 1, '.2f')} times GD's (after 5 s); "
+        "of the error per wheel, the part along the wheels' null direction, which moves "
+        f"nothing, is {_num(v['gd_null_direction_error'], 1e3)} mN m RMS for GD and "
+        f"{_num(v['md_null_direction_error'], 1e3)} mN m for MD."
+    )
+
+
 def _claim_notes(metrics) -> list[str]:
     notes = []
     for c in metrics["claims"]:
@@ -1296,6 +1323,7 @@ def _claim_notes(metrics) -> list[str]:
                 f"- {where}: MD's attitude error is {_num(v['ratio'], 1, '.2f')} times GD's, "
                 f"{side} than the band that would count as similar (on the rates, which "
                 f"the rule leaves out, {_num(v['rate_ratio'], 1, '.2f')} times)."
+                + _body_torque_note(v)
             )
         elif c["claim"].startswith("MD estimates"):
             bad = [
