@@ -338,8 +338,14 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
         e2[m] = np.sum((runs[0]["fa_hat"] - runs[1]["fa"]) ** 2, axis=1)
     n = round(rep.WORST_INTERVAL_S / 0.01)  # samples recorded every 0.01 s
     sums = [e2["md"][k : k + n].sum() for k in range(e2["md"].size)]
-    k = int(np.argmax(sums))
     v = metrics["target_values_per_run"]["B-md"]
+    # wheel 4's torque over the eta window that ends where its eta_hat is worst
+    u4 = np.load(out / "runs" / "B-md" / "truth.npz")["u"][:, 3]
+    k = round(v["eta_w4_max_deviation_after_5s_at_s"] / 0.01)
+    window = round(rep.DECISIONS["eta_window_s"] / 0.01)
+    rms = np.sqrt(np.mean(u4[max(k + 1 - window, 0) : k + 1] ** 2))
+    assert v["eta_w4_max_deviation_after_5s_torque_rms"] == pytest.approx(rms)
+    k = int(np.argmax(sums))
     assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)
     assert v["actuator_error_share_md"] == pytest.approx(sums[k] / e2["md"].sum())
     assert v["actuator_error_share_gd"] == pytest.approx(e2["gd"][k : k + n].sum() / e2["gd"].sum())

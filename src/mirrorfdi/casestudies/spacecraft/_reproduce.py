@@ -88,6 +88,9 @@ def _after_event(t: float) -> str:
 
 
 SETTLE_S = 5.0  # targets are checked from 5 s after an onset (and after the first 5 s)
+#: The wheels' null direction n of the default pyramid (A n = 0): torques along it move
+#: nothing, so the outputs cannot see that part of an actuator-fault estimate.
+NULL_DIRECTION = np.array([1.0, -1.0, 1.0, -1.0]) / 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +303,7 @@ def evaluate(r: dict, detection, system) -> dict:
     )
     after = t >= SETTLE_S
     healthy_a = ~r["fa_active"]
-    null = np.array([1.0, -1.0, 1.0, -1.0]) / 2.0  # the wheels' null direction (A n = 0)
+    null = NULL_DIRECTION
     fa_error = (r["fa_hat"] - r["fa"])[after]
     summary = {
         "actuator_fault_rmse": _rms(r["fa_hat"] - r["fa"]),
@@ -352,11 +355,26 @@ def targets_of_run(
         if where.any():  # when it happened: the report relates it to the scenario's events
             out[key + "_at_s"] = float(t[where][np.argmax(np.abs(values[where]))])
 
+    # the wheel's torque RMS over the eta window ending at each sample: how much the ratio
+    # had to go on (the report compares the worst moment's with the run's median)
+    n = max(int(round(DECISIONS["eta_window_s"] / (t[1] - t[0]))), 1)
+    c = np.concatenate([np.zeros((1, r["u"].shape[1])), np.cumsum(r["u"] ** 2, axis=0)])
+    start = np.maximum(np.arange(1, len(t) + 1) - n, 0)
+    torque_rms = np.sqrt((c[1:] - c[start]) / (np.arange(1, len(t) + 1) - start)[:, None])
+
+    def eta_worst(key, i, values, where):
+        worst(key, values, where)
+        if key + "_at_s" in out:
+            k = int(np.searchsorted(t, out[key + "_at_s"]))
+            out[key + "_torque_rms"] = float(torque_rms[k, i])
+            out[key + "_torque_rms_median"] = float(np.median(torque_rms[t >= SETTLE_S, i]))
+
     for i, (a, b) in FAULTY_WHEELS.items():
         w = (t >= a + SETTLE_S) & (t <= b)
-        worst(f"eta_w{i + 1}_max_error_from_5s", (r["eta_hat"] - r["eta"])[:, i], w)
+        eta_worst(f"eta_w{i + 1}_max_error_from_5s", i, (r["eta_hat"] - r["eta"])[:, i], w)
     for i in HEALTHY_WHEELS:
-        worst(f"eta_w{i + 1}_max_deviation_after_5s", r["eta_hat"][:, i] - 1, t >= SETTLE_S)
+        key = f"eta_w{i + 1}_max_deviation_after_5s"
+        eta_worst(key, i, r["eta_hat"][:, i] - 1, t >= SETTLE_S)
     healthy = {f"wheel {i + 1}" for i in HEALTHY_WHEELS}
     alarms = [e["detected_at"] for e in ev["events"] if e["channel"] in healthy]
     out["healthy_wheel_alarms"] = len(alarms)
@@ -814,11 +832,44 @@ def _figures(out, results, detections, system, methods, seeds) -> list[str]:
             ),
             f"events_{s}.png",
         )
+    save(_null_direction_figure(results, system, methods), "null_direction_B.png")
     nominal = nominal_samples(sample_step=0.1)
     order = default_order(relative_degree(system, nominal.x[0]))
     report = isolability_along(system, nominal.t, nominal.x, nominal.u_cmd, order=order)
     save(isolability_angles_plot(report), "isolability.png")
     return written
+
+
+def _null_direction_figure(results, system, methods):
+    """Scenario B without noise: the part of each actuator-fault estimate along the null
+    direction, which the outputs cannot see, and the body-torque error, which they do."""
+    from ...plots import channel_comparison_plot
+
+    runs = {}
+    for m in ("md", "gd"):
+        for shared in (False, True):
+            spec = RunSpec("B", m, False, shared=shared)
+            if m in methods and spec in results:
+                runs[m.upper() + (" shared" if shared else "")] = results[spec]
+    axes = np.asarray(system.axes)
+    first = next(iter(runs.values()))
+
+    def split(fa_hat, fa):
+        return np.stack(
+            [fa_hat @ NULL_DIRECTION, np.linalg.norm((fa_hat - fa) @ axes.T, axis=1)], 1
+        )
+
+    return channel_comparison_plot(
+        first["t"],
+        {label: split(r["fa_hat"], r["fa"]) for label, r in runs.items()},
+        np.stack([first["fa"] @ NULL_DIRECTION, np.zeros(len(first["t"]))], 1),
+        ("n^T fa", "|A (fa_hat - fa)|"),
+        ylabel="mN m",
+        scale=1e3,
+        title="Scenario B (no noise): the actuator estimates along the wheels' null direction "
+        "n, which the outputs cannot see,\nand the body-torque error, which they do "
+        "(shared: the actuator features shared by every wheel, as in the paper)",
+    )
 
 
 def _report(metrics, table, methods, seeds, markdown_table) -> str:
@@ -947,7 +998,8 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         "Scenario B without noise: RMS of n^T fa_hat is "
         f"{_num(md_b['null_direction_rms'])} N m for MD and "
         f"{_num(gd_b['null_direction_rms'])} N m for GD, against "
-        f"{_num(md_b['true_null_direction_rms'])} N m for the truth.",
+        f"{_num(md_b['true_null_direction_rms'])} N m for the truth (over time, with both "
+        "feature choices: the figure of the null direction, below).",
         "",
     ]
     if "shared_features_B_clean" in metrics:
@@ -993,6 +1045,8 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         "sensor_faults": "sensor fault estimates per channel",
         "events": "alarm timeline",
         "isolability": "isolability: minimal principal angles along the nominal trajectory",
+        "null_direction": "actuator estimates along the wheels' null direction, and the "
+        "body-torque error",
     }
     for f in metrics["figures"]:
         stem = f.removesuffix(".png")
@@ -1259,7 +1313,14 @@ def _target_notes(metrics) -> list[str]:
             notes.append(f"- {row['what']}: {_num(v[key])} against < 1. {_concentration(v)}")
         elif key + "_at_s" in v:
             at = _after_event(v[key + "_at_s"])
-            notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}.")
+            torque = ""
+            if key + "_torque_rms" in v:
+                torque = (
+                    f", when the wheel's torque RMS over the {DECISIONS['eta_window_s']:g} s "
+                    f"window was {_num(v[key + '_torque_rms'], 1e3, '.2g')} mN m (its median "
+                    f"over the run: {_num(v[key + '_torque_rms_median'], 1e3, '.2g')} mN m)"
+                )
+            notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}{torque}.")
         else:
             notes.append(f"- {row['what']}: {_num(v[key])} against {row['rule']} {row['limit']:g}.")
     if not notes:
