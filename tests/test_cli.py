@@ -160,7 +160,9 @@ def test_windowed_isolability_writes_windowed_json(tmp_path):
     assert data["rank"] == 7 and data["n_samples"] == 101 and data["condition_number"] > 1
 
 
-def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
+def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path, monkeypatch):
+    # the effectiveness settings come from the case study when not given
+    monkeypatch.setitem(spacecraft.ETA_SETTINGS, "window", 3.0)
     horizon = ["--horizon", "12"]
     out = tmp_path / "obs"
     result = runner.invoke(
@@ -194,8 +196,10 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path):
         assert est[name].shape == shape, name
     summary = json.loads((out / "metrics.json").read_text())
     # without --window / --smooth, the effectiveness settings the reproduction decides on
-    eta = {"window": summary["eta_window_s"], "smooth": summary["eta_smooth_s"]}
-    assert eta == spacecraft.ETA_SETTINGS
+    assert (summary["eta_window_s"], summary["eta_smooth_s"]) == (
+        3.0,
+        spacecraft.ETA_SETTINGS["smooth"],
+    )
     wheel3 = summary["metrics"]["actuators"]["wheel 3"]
     assert wheel3["fault_time_s"] == pytest.approx(2.001)  # wheel 3 faulty from 10 s
     assert summary["metrics"]["actuators"]["wheel 2"]["rmse_fault"] is None  # from 20 s

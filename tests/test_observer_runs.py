@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mirrorfdi import ShapeError
 from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.decisions import effectiveness
+from mirrorfdi.decisions import effectiveness, excitation
 from mirrorfdi.metrics import estimation_metrics, worst_interval
 from mirrorfdi.observers import (
     fit_envelope,
@@ -154,6 +154,24 @@ def test_effectiveness_window_is_causal_and_holds_over_zero_input():
             effectiveness(t, u, u, window=1.0, smooth=bad)
 
 
+def test_excitation_is_the_rms_of_the_averaged_input_over_the_window():
+    # brute force: the trailing 0.05 s mean of u, then its RMS over the trailing 0.3 s
+    rng = np.random.default_rng(4)
+    t = np.arange(200) * 0.01
+    u = rng.normal(size=(200, 2)) + np.array([0.0, 3.0])
+    got = excitation(t, u, window=0.3, smooth=0.05)
+    mean = np.array([u[max(k - 4, 0) : k + 1].mean(axis=0) for k in range(200)])
+    rms = np.array(
+        [np.sqrt(np.mean(mean[max(k - 29, 0) : k + 1] ** 2, axis=0)) for k in range(200)]
+    )
+    np.testing.assert_allclose(got, rms, rtol=1e-12)
+    # a constant input is its own excitation
+    ones = np.ones((200, 1))
+    np.testing.assert_allclose(excitation(t, 2 * ones, window=0.3, smooth=0.05), 2.0, rtol=1e-12)
+    with pytest.raises(ValueError, match="smooth must lie"):
+        excitation(t, u, window=0.3, smooth=0.5)
+
+
 def test_smoothing_removes_the_pull_of_input_noise_towards_full_effectiveness():
     """An estimator that follows only the slow part s of a noisy input u = s + n gives
     fa_hat = (eta - 1) s. Over a window the plain ratio then tends to
@@ -224,22 +242,25 @@ def test_worst_interval_is_the_best_of_every_window_on_the_grid(e2, n, dt):
     # steps holds n samples, t_a <= t_k < t_a + n dt, fewer where it runs past the end
     e2 = np.asarray(e2)
     t = np.arange(e2.size) * dt
-    start, share = worst_interval(t, e2, n * dt)
+    start, share, inside = worst_interval(t, e2, n * dt)
     sums = [e2[k : k + n].sum() for k in range(e2.size)]
     best = int(np.argmax(sums))
     total = e2.sum()
-    assert share == pytest.approx(sums[best] / total if total > 0 else 0.0, rel=1e-12)
+    # differences of a cumulative sum: off by up to N eps of the total, and the best window
+    # holds at least 1 / N of it, so N^2 eps relative (8e-13 at N = 60)
+    assert share == pytest.approx(sums[best] / total if total > 0 else 0.0, rel=1e-10)
     assert 0.0 <= share <= 1.0 + 1e-12
-    if total > 0:  # the start found holds that share (ties may pick another start)
-        k = int(round(start / dt))
-        assert e2[k : k + n].sum() == pytest.approx(sums[best], rel=1e-12)
+    # the start found and the samples returned hold that share (ties may pick another start)
+    k = int(round(start / dt))
+    assert np.array_equal(np.flatnonzero(inside), np.arange(k, min(k + n, e2.size)))
+    assert e2[inside].sum() == pytest.approx(sums[best], rel=1e-10, abs=1e-300)
 
 
 def test_worst_interval_finds_a_transient_and_refuses_bad_input():
     t = np.arange(6001) * 0.01
     e2 = np.full(t.shape, 1e-6)
     e2[(t >= 20.0) & (t < 20.5)] = 1e-3  # 50 samples carry 50e-3 of 50e-3 + 5951e-6
-    start, share = worst_interval(t, e2, 1.0)
+    start, share, _ = worst_interval(t, e2, 1.0)
     assert 19.5 - 1e-9 <= start <= 20.0 + 1e-9
     assert share == pytest.approx((50e-3 + 50e-6) / (50e-3 + 5951e-6))
     with pytest.raises(ValueError, match="width must be positive"):
@@ -248,6 +269,8 @@ def test_worst_interval_finds_a_transient_and_refuses_bad_input():
         worst_interval(t, -e2, 1.0)
     with pytest.raises(ShapeError, match="same shape"):
         worst_interval(t, e2[:-1], 1.0)
+    with pytest.raises(ValueError, match="increasing"):
+        worst_interval(t[::-1], e2, 1.0)
 
 
 def test_envelope_of_an_exponential_is_the_exponential():

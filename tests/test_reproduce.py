@@ -325,8 +325,9 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     for m, e in (("md", a_md), ("gd", a_gd)):
         s = metrics["summary"][f"A-{m}-clean"]
         wheel_ms = np.mean(np.sum((e["fa_hat"] - a_truth["fa"])[after] ** 2, axis=1))
-        body_ms = 3 * s["body_torque_error_rms"] ** 2
-        assert body_ms == pytest.approx(4 / 3 * (wheel_ms - s["null_direction_error_rms"] ** 2))
+        null_ms = s["null_direction_error_rms"] ** 2
+        assert s["body_torque_error_rms"] ** 2 == pytest.approx(4 / 3 * (wheel_ms - null_ms))
+        assert s["null_direction_error_share"] == pytest.approx(null_ms / wheel_ms)
     body = metrics["summary"]["A-md-clean"]["body_torque_error_rms"]
     assert claim["values"]["body_torque_ratio"] == pytest.approx(
         body / metrics["summary"]["A-gd-clean"]["body_torque_error_rms"]
@@ -339,12 +340,18 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     n = round(rep.WORST_INTERVAL_S / 0.01)  # samples recorded every 0.01 s
     sums = [e2["md"][k : k + n].sum() for k in range(e2["md"].size)]
     v = metrics["target_values_per_run"]["B-md"]
-    # wheel 4's torque over the eta window that ends where its eta_hat is worst
+    # wheel 4's torque, averaged over eta_smooth_s as the ratio does, over the eta window
+    # that ends where its eta_hat is worst; and its median over the target's samples
     u4 = np.load(out / "runs" / "B-md" / "truth.npz")["u"][:, 3]
+    smooth, window = (round(rep.DECISIONS[k] / 0.01) for k in ("eta_smooth_s", "eta_window_s"))
+    mean = np.array([u4[max(j + 1 - smooth, 0) : j + 1].mean() for j in range(u4.size)])
+    rms = np.array(
+        [np.sqrt(np.mean(mean[max(j + 1 - window, 0) : j + 1] ** 2)) for j in range(u4.size)]
+    )
     k = round(v["eta_w4_max_deviation_after_5s_at_s"] / 0.01)
-    window = round(rep.DECISIONS["eta_window_s"] / 0.01)
-    rms = np.sqrt(np.mean(u4[max(k + 1 - window, 0) : k + 1] ** 2))
-    assert v["eta_w4_max_deviation_after_5s_torque_rms"] == pytest.approx(rms)
+    assert v["eta_w4_max_deviation_after_5s_torque_rms"] == pytest.approx(rms[k])
+    median = np.median(rms[round(rep.SETTLE_S / 0.01) :])
+    assert v["eta_w4_max_deviation_after_5s_torque_rms_median"] == pytest.approx(median)
     k = int(np.argmax(sums))
     assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)
     assert v["actuator_error_share_md"] == pytest.approx(sums[k] / e2["md"].sum())

@@ -354,13 +354,13 @@ def observe(
         None,
         callback=_positive,
         help="Sliding window of the effectiveness estimate (s; default: the case study's "
-        "decision setting, 4 s for the spacecraft).",
+        "decision setting, docs/decisions.md).",
     ),
     smooth: float | None = typer.Option(
         None,
         min=0.0,
         help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none; "
-        "default: the case study's, 0.2 s for the spacecraft).",
+        "default: the case study's, at most --window).",
     ),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder (created if missing)."
@@ -379,7 +379,8 @@ def observe(
     study = casestudies.get(system.value)
     model = study.Spacecraft()
     window = study.ETA_SETTINGS["window"] if window is None else window
-    smooth = study.ETA_SETTINGS["smooth"] if smooth is None else smooth
+    # a shorter --window alone shortens the default mean with it
+    smooth = min(study.ETA_SETTINGS["smooth"], window) if smooth is None else smooth
     if smooth > window:
         raise typer.BadParameter(f"--smooth {smooth:g} s must not exceed --window {window:g} s.")
     # the file is read and checked before the seconds of gain design

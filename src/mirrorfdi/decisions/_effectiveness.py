@@ -23,6 +23,36 @@ from jaxtyping import Float
 from .._core.errors import ShapeError
 
 
+def _trailing(a, n: int, mean: bool = False):
+    """Sum (or mean) of each column over the last ``n`` samples up to each sample (fewer at
+    the start)."""
+    c = np.concatenate([np.zeros((1, a.shape[1])), np.cumsum(a, axis=0)])
+    start = np.maximum(np.arange(1, len(a) + 1) - n, 0)
+    total = c[1:] - c[start]
+    return total / (np.arange(1, len(a) + 1) - start)[:, None] if mean else total
+
+
+def _prepared(t, u, fa_hat, window, smooth):
+    """Checked arrays, the sample step, the window in samples, and u and fa_hat after the
+    trailing mean over ``smooth``."""
+    t, u, fa_hat = (np.asarray(a, dtype=float) for a in (t, u, fa_hat))
+    if t.ndim != 1 or u.shape != fa_hat.shape or u.shape[:1] != t.shape:
+        raise ShapeError(
+            f"expected t (N,), u and fa_hat (N, m) alike; got {t.shape}, {u.shape}, {fa_hat.shape}."
+        )
+    if len(t) < 2:
+        return t, u, fa_hat, 1
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    if not window >= dt:
+        raise ValueError(f"window must be at least one sample ({dt:g} s), got {window!r} s.")
+    if not 0.0 <= smooth <= window:
+        raise ValueError(f"smooth must lie in [0, window = {window:g}] s, got {smooth!r} s.")
+    k = int(round(smooth / dt))
+    if k > 1:
+        u, fa_hat = _trailing(u, k, mean=True), _trailing(fa_hat, k, mean=True)
+    return t, u, fa_hat, int(round(window / dt))
+
+
 def effectiveness(
     t: Float[np.ndarray, " N"],
     u: Float[np.ndarray, "N m"],
@@ -40,30 +70,10 @@ def effectiveness(
     its largest window energy so far the ratio is meaningless, and the last meaningful value
     is held (1 before the first one).
     """
-    t, u, fa_hat = (np.asarray(a, dtype=float) for a in (t, u, fa_hat))
-    if t.ndim != 1 or u.shape != fa_hat.shape or u.shape[:1] != t.shape:
-        raise ShapeError(
-            f"expected t (N,), u and fa_hat (N, m) alike; got {t.shape}, {u.shape}, {fa_hat.shape}."
-        )
+    t, u, fa_hat, n = _prepared(t, u, fa_hat, window, smooth)
     if len(t) < 2:
         return np.ones_like(u)
-    dt = (t[-1] - t[0]) / (len(t) - 1)
-    if not window >= dt:
-        raise ValueError(f"window must be at least one sample ({dt:g} s), got {window!r} s.")
-    if not 0.0 <= smooth <= window:
-        raise ValueError(f"smooth must lie in [0, window = {window:g}] s, got {smooth!r} s.")
-
-    def trailing(a, n, mean=False):
-        c = np.concatenate([np.zeros((1, a.shape[1])), np.cumsum(a, axis=0)])
-        start = np.maximum(np.arange(1, len(a) + 1) - n, 0)
-        total = c[1:] - c[start]
-        return total / (np.arange(1, len(a) + 1) - start)[:, None] if mean else total
-
-    k = int(round(smooth / dt))
-    if k > 1:
-        u, fa_hat = trailing(u, k, mean=True), trailing(fa_hat, k, mean=True)
-    n = int(round(window / dt))
-    num, energy = trailing(fa_hat * u, n), trailing(u * u, n)
+    num, energy = _trailing(fa_hat * u, n), _trailing(u * u, n)
     valid = energy > min_energy * np.maximum.accumulate(energy, axis=0)  # causal, too
     ratio = np.where(valid, num / np.where(valid, energy, 1.0), np.nan)
     # hold the last meaningful value over the gaps (and 0, i.e. eta = 1, before any)
@@ -71,3 +81,22 @@ def effectiveness(
     last = np.maximum.accumulate(index, axis=0)
     held = np.take_along_axis(np.nan_to_num(ratio), np.maximum(last, 0), axis=0)
     return 1.0 + np.where(last >= 0, held, 0.0)
+
+
+def excitation(
+    t: Float[np.ndarray, " N"],
+    u: Float[np.ndarray, "N m"],
+    *,
+    window: float,
+    smooth: float = 0.0,
+) -> Float[np.ndarray, "N m"]:
+    r"""The input's RMS over the trailing window (N, m; units of u), after the same mean over
+    ``smooth`` as `effectiveness`: $\sqrt{\sum_j \bar u_i(t_j)^2 / n}$ over the $n$
+    samples of the window, what the ratio of `effectiveness` divides by. A loss of
+    effectiveness changes the torque by $(1 - \eta)$ times this, so where it is small the
+    ratio has little to go on.
+    """
+    t, u, _, n = _prepared(t, u, np.zeros_like(np.asarray(u, dtype=float)), window, smooth)
+    if len(t) < 2:
+        return np.abs(u)
+    return np.sqrt(_trailing(u * u, n, mean=True))

@@ -9,7 +9,7 @@ channel has no such time.
 """
 
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import Bool, Float
 
 from .._core.errors import ShapeError
 
@@ -124,10 +124,10 @@ def estimation_metrics(
 
 def worst_interval(
     t: Float[np.ndarray, " N"], squared_error: Float[np.ndarray, " N"], width: float
-) -> tuple[float, float]:
+) -> tuple[float, float, Bool[np.ndarray, " N"]]:
     r"""Where an error concentrates: the start $t_a$ (s) of the interval
-    $[t_a, t_a + \text{width})$ that holds the largest share of $\sum_k e_k^2$, and that
-    share (0 to 1; 0 for an error that is zero throughout).
+    $[t_a, t_a + \text{width})$ that holds the largest share of $\sum_k e_k^2$, that share
+    (0 to 1; 0 for an error that is zero throughout), and which samples lie in it.
 
     ``squared_error`` (N,) is per sample, on the uniform grid ``t`` (N,). An RMSE dominated
     by one transient reads very differently from one spread over the run; this tells them
@@ -139,6 +139,8 @@ def worst_interval(
             f"expected t and squared_error of the same shape (N,), N >= 2; got {t.shape}, "
             f"{e2.shape}."
         )
+    if not np.all(np.diff(t) > 0):
+        raise ValueError("t must be increasing.")
     if not width > 0:
         raise ValueError(f"width must be positive (s), got {width!r}.")
     if np.any(e2 < 0) or not np.all(np.isfinite(e2)):
@@ -148,6 +150,8 @@ def worst_interval(
     # within a millionth of a step of the end is the end: grid times carry rounding)
     stop = np.searchsorted(t, t + width - 1e-6 * (t[1] - t[0]), side="left")
     c = np.concatenate([[0.0], np.cumsum(e2)])
-    inside = c[stop] - c[np.arange(t.size)]
-    k = int(np.argmax(inside))
-    return float(t[k]), float(inside[k] / total) if total > 0 else 0.0
+    held = c[stop] - c[np.arange(t.size)]
+    k = int(np.argmax(held))
+    inside = np.zeros(t.size, dtype=bool)
+    inside[k : stop[k]] = True
+    return float(t[k]), float(held[k] / total) if total > 0 else 0.0, inside

@@ -265,6 +265,23 @@ def _rms(a):
     return float(np.sqrt(np.mean(np.square(a)))) if np.size(a) else None
 
 
+def _norm_rms(a):
+    """RMS over the samples (first axis) of each sample's length (a vector per row)."""
+    a = np.asarray(a, dtype=float).reshape(len(a), -1)
+    return float(np.sqrt(np.mean(np.sum(a**2, axis=1)))) if a.size else None
+
+
+def _ratio(a, b):
+    """a / b, or None where either is missing or b is 0 (nothing to compare with)."""
+    return None if a is None or b is None or b == 0 else a / b
+
+
+def _share(part_rms, whole_rms):
+    """The share of the whole's mean square that the part holds."""
+    r = _ratio(part_rms, whole_rms)
+    return None if r is None else r**2
+
+
 def _peak(a):
     return float(np.abs(a).max()) if np.size(a) else None
 
@@ -322,11 +339,12 @@ def evaluate(r: dict, detection, system) -> dict:
         else None,
         "attitude_rmse": _rms((r["x_hat"] - r["x"])[after, :3]),
         "rate_rmse": _rms((r["x_hat"] - r["x"])[after, 3:]),
-        # what the state sees of the actuator-fault error: the body torque A (fa_hat - fa)
-        # (N m, per axis, after 5 s like the state errors), and what it does not: the part
-        # along the null direction, which moves nothing
-        "body_torque_error_rms": _rms(fa_error @ np.asarray(system.axes).T),
-        "null_direction_error_rms": _rms(fa_error @ null),
+        # what the state sees of the actuator-fault error e: the body torque A e, and what it
+        # does not: n^T e along the null direction, which moves nothing (N m, RMS of the
+        # vectors' lengths after 5 s, like the state errors; the report's figure plots them)
+        "body_torque_error_rms": _norm_rms(fa_error @ np.asarray(system.axes).T),
+        "null_direction_error_rms": _norm_rms(fa_error @ null),
+        "null_direction_error_share": _share(_norm_rms(fa_error @ null), _norm_rms(fa_error)),
         "yaw_sensor_peak_after_5s": _peak(r["fs_hat"][after, 2]),
         "yaw_sensor_peak_at_s": float(t[after][np.argmax(np.abs(r["fs_hat"][after, 2]))]),
         "yaw_sensor_peak_after_20s": _peak(r["fs_hat"][t >= 20.0, 2]),
@@ -347,6 +365,8 @@ def targets_of_run(
 ) -> dict[str, float | None]:
     """The values the issue's Scenario-B targets are stated on, for one MD run (``gd_ev``
     and ``gd_run``: GD's evaluation and arrays on the same run, for the MD / GD ratios)."""
+    from ...decisions import excitation
+
     t = r["t"]
     out = {}
 
@@ -355,19 +375,17 @@ def targets_of_run(
         if where.any():  # when it happened: the report relates it to the scenario's events
             out[key + "_at_s"] = float(t[where][np.argmax(np.abs(values[where]))])
 
-    # the wheel's torque RMS over the eta window ending at each sample: how much the ratio
-    # had to go on (the report compares the worst moment's with the run's median)
-    n = max(int(round(DECISIONS["eta_window_s"] / (t[1] - t[0]))), 1)
-    c = np.concatenate([np.zeros((1, r["u"].shape[1])), np.cumsum(r["u"] ** 2, axis=0)])
-    start = np.maximum(np.arange(1, len(t) + 1) - n, 0)
-    torque_rms = np.sqrt((c[1:] - c[start]) / (np.arange(1, len(t) + 1) - start)[:, None])
+    # the commanded torque's RMS over the eta window ending at each sample, what the ratio
+    # divides by: how much it had to go on (the report compares the worst moment's with
+    # the median over the target's own samples)
+    torque_rms = excitation(t, r["u"], **ETA_SETTINGS)
 
     def eta_worst(key, i, values, where):
         worst(key, values, where)
         if key + "_at_s" in out:
             k = int(np.searchsorted(t, out[key + "_at_s"]))
             out[key + "_torque_rms"] = float(torque_rms[k, i])
-            out[key + "_torque_rms_median"] = float(np.median(torque_rms[t >= SETTLE_S, i]))
+            out[key + "_torque_rms_median"] = float(np.median(torque_rms[where, i]))
 
     for i, (a, b) in FAULTY_WHEELS.items():
         w = (t >= a + SETTLE_S) & (t <= b)
@@ -394,8 +412,10 @@ def targets_of_run(
     out["missed_detections"] = ev["detection"]["missed"]
     if gd_ev is not None:
         s, g = ev["summary"], gd_ev["summary"]
-        out["actuator_rmse_md_over_gd"] = s["actuator_fault_rmse"] / g["actuator_fault_rmse"]
-        out["leakage_md_over_gd"] = s["healthy_wheel_leakage_rms"] / g["healthy_wheel_leakage_rms"]
+        out["actuator_rmse_md_over_gd"] = _ratio(s["actuator_fault_rmse"], g["actuator_fault_rmse"])
+        out["leakage_md_over_gd"] = _ratio(
+            s["healthy_wheel_leakage_rms"], g["healthy_wheel_leakage_rms"]
+        )
     if gd_run is not None:
         out.update(_actuator_error_concentration(t, r, gd_run))
     return out
@@ -412,18 +432,18 @@ def _actuator_error_concentration(t, md: dict, gd: dict) -> dict[str, float]:
     from . import MAX_WHEEL_TORQUE
 
     md_e2, gd_e2 = (np.sum((run["fa_hat"] - run["fa"]) ** 2, axis=1) for run in (md, gd))
-    start, share = worst_interval(t, md_e2, WORST_INTERVAL_S)
-    half_step = 0.5 * (t[1] - t[0])
-    inside = (t >= start - half_step) & (t < start + WORST_INTERVAL_S - half_step)
+    start, share, inside = worst_interval(t, md_e2, WORST_INTERVAL_S)
     limit = MAX_WHEEL_TORQUE * (1.0 - 1e-9)
+    outside = _ratio(md_e2[~inside].sum(), gd_e2[~inside].sum()) if (~inside).any() else None
     return {
         "actuator_error_worst_interval_from_s": start,
-        "actuator_error_worst_interval_saturated": bool(np.any(np.abs(md["u"][inside]) >= limit)),
-        "actuator_error_share_md": share,
-        "actuator_error_share_gd": float(gd_e2[inside].sum() / gd_e2.sum()),
-        "actuator_rmse_md_over_gd_outside_it": float(
-            np.sqrt(md_e2[~inside].sum() / gd_e2[~inside].sum())
+        # how many wheels' commands reach the torque limit in it
+        "actuator_error_worst_interval_saturated_wheels": int(
+            np.sum(np.any(np.abs(md["u"][inside]) >= limit, axis=0))
         ),
+        "actuator_error_share_md": share,
+        "actuator_error_share_gd": _ratio(float(gd_e2[inside].sum()), float(gd_e2.sum())),
+        "actuator_rmse_md_over_gd_outside_it": None if outside is None else float(np.sqrt(outside)),
     }
 
 
@@ -506,7 +526,7 @@ def claims(table: dict) -> list[dict]:
             md, gd = table.get((s, "md", cond)), table.get((s, "gd", cond))
             if md is None or gd is None:
                 continue
-            ratio = md["attitude_rmse"] / gd["attitude_rmse"]
+            ratio = _ratio(md["attitude_rmse"], gd["attitude_rmse"])
             out.append(
                 {
                     "claim": "similar state error for MD and GD",
@@ -519,15 +539,16 @@ def claims(table: dict) -> list[dict]:
                         "ratio": ratio,
                         # not in the rule (the paper's figure compares the angles), shown
                         # because the rates are part of the state too
-                        "rate_ratio": md["rate_rmse"] / gd["rate_rmse"],
+                        "rate_ratio": _ratio(md["rate_rmse"], gd["rate_rmse"]),
                         # why (also not in the rule): the state sees the actuator-fault
                         # error only through the body torque
-                        "body_torque_ratio": md["body_torque_error_rms"]
-                        / gd["body_torque_error_rms"],
-                        "md_null_direction_error": md["null_direction_error_rms"],
-                        "gd_null_direction_error": gd["null_direction_error_rms"],
+                        "body_torque_ratio": _ratio(
+                            md["body_torque_error_rms"], gd["body_torque_error_rms"]
+                        ),
+                        "md_null_direction_share": md["null_direction_error_share"],
+                        "gd_null_direction_share": gd["null_direction_error_share"],
                     },
-                    "holds": bool(0.8 <= ratio <= 1.25),
+                    "holds": ratio is not None and bool(0.8 <= ratio <= 1.25),
                 }
             )
             out.append(
@@ -1310,15 +1331,20 @@ def _target_notes(metrics) -> list[str]:
             times = "; ".join(_after_event(x) for x in v["healthy_wheel_alarms_at_s"])
             notes.append(f"- {row['what']}: raised at {times}.{_healthy_alarms_elsewhere(metrics)}")
         elif key == "actuator_rmse_md_over_gd" and "actuator_error_share_md" in v:
-            notes.append(f"- {row['what']}: {_num(v[key])} against < 1. {_concentration(v)}")
+            notes.append(
+                f"- {row['what']}: {_num(v[key])} against {row['rule']} "
+                f"{row['limit']:g}. {_concentration(v)}"
+            )
         elif key + "_at_s" in v:
             at = _after_event(v[key + "_at_s"])
             torque = ""
             if key + "_torque_rms" in v:
                 torque = (
-                    f", when the wheel's torque RMS over the {DECISIONS['eta_window_s']:g} s "
-                    f"window was {_num(v[key + '_torque_rms'], 1e3, '.2g')} mN m (its median "
-                    f"over the run: {_num(v[key + '_torque_rms_median'], 1e3, '.2g')} mN m)"
+                    f", when the wheel's commanded torque, averaged over "
+                    f"{DECISIONS['eta_smooth_s']:g} s as the ratio does, had an RMS of "
+                    f"{_num(v[key + '_torque_rms'], 1e3, '.2g')} mN m over the "
+                    f"{DECISIONS['eta_window_s']:g} s window (median over the target's "
+                    f"samples: {_num(v[key + '_torque_rms_median'], 1e3, '.2g')} mN m)"
                 )
             notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}{torque}.")
         else:
@@ -1344,16 +1370,13 @@ def _target_notes(metrics) -> list[str]:
 def _concentration(v) -> str:
     """Where MD's actuator-fault error concentrates, from `_actuator_error_concentration`."""
     start = v["actuator_error_worst_interval_from_s"]
-    saturated = (
-        " (the wheel torques reach their limit in it)"
-        if v["actuator_error_worst_interval_saturated"]
-        else ""
-    )
+    n = v["actuator_error_worst_interval_saturated_wheels"]
+    saturated = f" (the commands of {n} wheels reach the torque limit in it)" if n else ""
     return (
-        f"{v['actuator_error_share_md']:.0%} of MD's squared actuator-fault error "
-        f"(of GD's: {v['actuator_error_share_gd']:.0%}) falls in the {WORST_INTERVAL_S:g} s "
-        f"from {_after_event(start)}{saturated}; outside it MD's RMSE is "
-        f"{_num(v['actuator_rmse_md_over_gd_outside_it'], 1, '.2f')} times GD's."
+        f"{_num(v['actuator_error_share_md'], 100, '.0f')} % of MD's squared actuator-fault "
+        f"error (of GD's: {_num(v['actuator_error_share_gd'], 100, '.0f')} %) falls in the "
+        f"{WORST_INTERVAL_S:g} s from {_after_event(start)}{saturated}; outside it MD's RMSE "
+        f"is {_num(v['actuator_rmse_md_over_gd_outside_it'], 1, '.2f')} times GD's."
     )
 
 
@@ -1366,9 +1389,9 @@ def _body_torque_note(v) -> str:
     return (
         " The state sees the actuator-fault error only through the body torque "
         f"A (fa_hat - fa), and there MD's is {_num(ratio, 1, '.2f')} times GD's (after 5 s); "
-        "of the error per wheel, the part along the wheels' null direction, which moves "
-        f"nothing, is {_num(v['gd_null_direction_error'], 1e3)} mN m RMS for GD and "
-        f"{_num(v['md_null_direction_error'], 1e3)} mN m for MD."
+        "of the squared error per wheel, the part along the wheels' null direction, which "
+        f"moves nothing, is {_num(v['gd_null_direction_share'], 100, '.0f')} % for GD and "
+        f"{_num(v['md_null_direction_share'], 100, '.0f')} % for MD."
     )
 
 
@@ -1379,7 +1402,7 @@ def _claim_notes(metrics) -> list[str]:
             continue
         v, where = c["values"], f"Scenario {c['scenario']} ({c['condition']})"
         if c["claim"].startswith("similar"):
-            side = "lower" if v["ratio"] < 1 else "higher"
+            side = "lower" if v["ratio"] is not None and v["ratio"] < 1 else "higher"
             notes.append(
                 f"- {where}: MD's attitude error is {_num(v['ratio'], 1, '.2f')} times GD's, "
                 f"{side} than the band that would count as similar (on the rates, which "
@@ -1409,7 +1432,7 @@ def _claim_notes(metrics) -> list[str]:
             if c["scenario"] == "B" and c["condition"] == "clean":
                 v_b = metrics["target_values_per_run"].get("B-md", {})
                 if "actuator_error_share_md" in v_b and "actuator-fault RMSE" in bad:
-                    note += " " + _concentration(v_b)
+                    note += " Where MD's error concentrates: see the targets above."
             notes.append(note)
         else:
             why = []
