@@ -254,6 +254,67 @@ def test_the_yaw_note_explains_the_start_only_when_the_target_is_missed_there():
     assert tail(True, 5.0) == ""
 
 
+def test_the_notes_on_misses_give_their_numbers_in_the_report_units():
+    values = {
+        "eta_w4_max_deviation_after_5s": 0.112,
+        "eta_w4_max_deviation_after_5s_at_s": 14.69,
+        "eta_w4_max_deviation_after_5s_torque_rms": 0.88e-3,  # N m
+        "eta_w4_max_deviation_after_5s_torque_rms_median": 23e-3,
+        "actuator_rmse_md_over_gd": 1.1,
+        "actuator_error_worst_interval_from_s": 20.0,
+        "actuator_error_worst_interval_saturated_wheels": 4,
+        "actuator_error_share_md": 0.812,
+        "actuator_error_share_gd": 0.422,
+        "actuator_rmse_md_over_gd_outside_it": None,  # nothing outside: no ratio, no crash
+    }
+    rows = [
+        {"target": "eta_w4_max_deviation_after_5s", "what": "wheel 4", "rule": "<=", "limit": 0.05},
+        {"target": "actuator_rmse_md_over_gd", "what": "ratio", "rule": "<", "limit": 1.0},
+    ]
+    metrics = {
+        "target_values_per_run": {"B-md": values},
+        "targets": [dict(r, clean_met=False) for r in rows],
+    }
+    text = "\n".join(rep._target_notes(metrics))
+    assert (
+        "RMS of 0.88 mN m over the 4 s window (median over the target's samples: 23 mN m)" in text
+    )
+    assert "t = 14.69 s, 4.69 s after wheel 3's fault onset" in text
+    assert "1.1 against < 1. 81 % of MD's squared actuator-fault error (of GD's: 42 %)" in text
+    assert "the commands of 4 wheels reach the torque limit" in text and "is – times" in text
+    claim = {"claim": "similar state error for MD and GD", "scenario": "A", "condition": "clean"}
+    claim["values"] = dict(
+        ratio=1.51,
+        rate_ratio=3.57,
+        body_torque_ratio=2.13,
+        md_null_direction_share=0.31,
+        gd_null_direction_share=0.95,
+    )
+    text = "\n".join(rep._claim_notes({"claims": [dict(claim, holds=False)]}))
+    assert "1.51 times GD's, higher than the band" in text and "3.57 times" in text
+    assert "there MD's is 2.13 times GD's" in text and "is 95 % for GD and 31 % for MD" in text
+    # a claim with nothing to compare (GD's error zero) neither holds nor crashes the report
+    table = {(s, m, c): None for s in "AB" for m in ("md", "gd") for c in ("clean", "noise")}
+    summary = {
+        k: 0.0
+        for k in (
+            "attitude_rmse",
+            "rate_rmse",
+            "body_torque_error_rms",
+            "null_direction_error_share",
+            "actuator_fault_rmse",
+            "eta_mean_abs_error_faulty",
+            "yaw_sensor_peak_after_5s",
+            "yaw_sensor_peak_at_s",
+            "yaw_sensor_peak_after_20s",
+        )
+    }
+    table[("A", "md", "clean")] = table[("A", "gd", "clean")] = summary
+    similar = next(c for c in rep.claims(table) if c["claim"].startswith("similar"))
+    assert similar["values"]["ratio"] is None and not similar["holds"]
+    assert "is – times GD's" in "\n".join(rep._claim_notes({"claims": [similar]}))
+
+
 def test_reproduce_writes_every_run_and_the_report(tmp_path):
     out = tmp_path / "demo"
     result = runner.invoke(
