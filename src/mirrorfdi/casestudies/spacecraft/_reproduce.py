@@ -267,8 +267,10 @@ def _rms(a):
 
 def _norm_rms(a):
     """RMS over the samples (first axis) of each sample's length (a vector per row)."""
-    a = np.asarray(a, dtype=float).reshape(len(a), -1)
-    return float(np.sqrt(np.mean(np.sum(a**2, axis=1)))) if a.size else None
+    a = np.asarray(a, dtype=float)
+    if not a.size:
+        return None
+    return float(np.sqrt(np.mean(np.sum(a.reshape(len(a), -1) ** 2, axis=1))))
 
 
 def _ratio(a, b):
@@ -425,7 +427,7 @@ def targets_of_run(
 WORST_INTERVAL_S = 1.0
 
 
-def _actuator_error_concentration(t, md: dict, gd: dict) -> dict[str, float]:
+def _actuator_error_concentration(t, md: dict, gd: dict) -> dict[str, float | int | None]:
     """Where MD's squared actuator-fault error concentrates (the `WORST_INTERVAL_S` that
     holds most of it), how much of GD's falls there, and the RMSE ratio outside it."""
     from ...metrics import worst_interval
