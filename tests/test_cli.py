@@ -191,6 +191,7 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path, mo
         "fa_hat": (n, 4),
         "fs_hat": (n, 3),
         "eta_hat": (n, 4),
+        "excitation": (n, 4),
         "r": (n, 6),
     }.items():
         assert est[name].shape == shape, name

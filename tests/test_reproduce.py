@@ -13,6 +13,7 @@ from helpers import cli_said
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.cli._app import app
+from mirrorfdi.decisions import excitation
 from mirrorfdi.observers import ESTIMATE_ARRAYS, read_telemetry, telemetry_columns
 
 runner = CliRunner()
@@ -162,6 +163,20 @@ def test_diagnose_finds_the_first_faults_of_scenario_b_in_a_csv(recorded, tmp_pa
     assert {"report.md", "estimates.npz", "estimates.png", "events.png"} <= {
         p.name for p in out.iterdir()
     }
+    # each wheel's excitation (what its eta_hat divides by) is saved, and an actuator event
+    # names it at the moment its alarm rose
+    est = np.load(out / "estimates.npz")
+    u = read_telemetry(folder / "b.csv", sc.Spacecraft()).u
+    np.testing.assert_allclose(est["excitation"], excitation(est["t"], u, **rep.ETA_SETTINGS))
+    for e in diag["events"]:
+        torque = e["torque_rms_at_detection_N_m"]
+        if e["kind"] == "sensor":
+            assert torque is None
+        else:
+            k = int(np.argmin(np.abs(est["t"] - e["detected_at"])))
+            j = sc.Spacecraft().actuator_fault_names.index(e["channel"])
+            assert torque == pytest.approx(est["excitation"][k, j])
+    assert "torque RMS (mN m)" in (out / "report.md").read_text()
     # thresholds from a reproduce metrics.json give the same decisions as the same numbers
     saved = tmp_path / "metrics.json"
     saved.write_text(json.dumps({"thresholds": {"md": {"threshold": diag["thresholds"]}}}))

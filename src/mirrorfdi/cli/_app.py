@@ -371,7 +371,7 @@ def observe(
     import jax
 
     from .. import casestudies
-    from ..decisions import effectiveness
+    from ..decisions import effectiveness, excitation
     from ..metrics import estimation_metrics
     from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry, read_telemetry
     from ..plots import estimates_plot, lyapunov_plot
@@ -421,7 +421,9 @@ def observe(
     eta_hat = effectiveness(
         estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window, smooth=smooth
     )
-    np.savez_compressed(out / "estimates.npz", **estimates, eta_hat=eta_hat)
+    # what each eta_hat had to go on (the input RMS its ratio divides by)
+    torque_rms = excitation(estimates["t"], np.asarray(run.u), window=window, smooth=smooth)
+    np.savez_compressed(out / "estimates.npz", **estimates, eta_hat=eta_hat, excitation=torque_rms)
     label = f"{system.value}, {law.value} law, {features.value} features, " + (
         f"scenario {scenario.value}" if telemetry is None else f"telemetry {telemetry.name}"
     )

@@ -1112,7 +1112,7 @@ def diagnose(
     calibrated here on ``calibration_runs`` fault-free simulated runs with white noise of
     ``noise_std`` recorded at the telemetry's own rate and observed the same way.
     """
-    from ...decisions import effectiveness
+    from ...decisions import effectiveness, excitation
     from ...metrics import markdown_table
     from ...observers import observe_telemetry, read_telemetry
     from ...plots import estimates_plot, event_timeline_plot
@@ -1171,6 +1171,8 @@ def diagnose(
             ) from err
         a = run.arrays()
         a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], **ETA_SETTINGS)
+        # what each eta_hat had to go on: a loss changes the torque by (1 - eta) times this
+        a["excitation"] = excitation(a["t"], np.asarray(run.u), **ETA_SETTINGS)
         return a, run
 
     say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
@@ -1188,8 +1190,21 @@ def diagnose(
     det = decide(r, threshold, system)
     np.savez_compressed(
         out / "estimates.npz",
-        **{k: r[k] for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "r", "missing")},
+        **{
+            k: r[k]
+            for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
+        },
     )
+    wheels = list(system.actuator_fault_names)
+
+    def event_json(e):
+        """The event, and for a wheel the torque RMS its eta_hat had when the alarm rose."""
+        k = int(np.searchsorted(r["t"], e.detected_at))
+        torque = (
+            float(r["excitation"][k, wheels.index(e.channel)]) if e.kind == "actuator" else None
+        )
+        return {**e.to_json(), "torque_rms_at_detection_N_m": torque}
+
     alarm_any = det.alarm.any(axis=0)
     result = {
         "telemetry": str(path),
@@ -1203,7 +1218,7 @@ def diagnose(
         "thresholds": dict(zip(names, np.asarray(threshold).tolist())),
         "threshold_source": threshold_source,
         "calibration": None if calibration is None else calibration.to_json(names),
-        "events": [e.to_json() for e in det.events],
+        "events": [event_json(e) for e in det.events],
         "isolated": [n for n, on in zip(names, alarm_any) if on],
         "first_alarm_s": det.first_alarm_s(),
         "metrics": None,
@@ -1248,10 +1263,23 @@ def diagnose(
         "## Events",
         "",
         markdown_table(
-            ["channel", "detected at (s)", "cleared at (s)", "size"],
-            [[e.channel, e.detected_at, e.cleared_at, e.size] for e in det.events],
+            ["channel", "detected at (s)", "cleared at (s)", "size", "torque RMS (mN m)"],
+            [
+                [
+                    e["channel"],
+                    e["detected_at"],
+                    e["cleared_at"],
+                    e["size"],
+                    None if e["kind"] != "actuator" else 1e3 * e["torque_rms_at_detection_N_m"],
+                ]
+                for e in result["events"]
+            ],
         ),
-        "size: median eta_hat for a wheel, the largest |fs_hat| (rad, signed) for a sensor.",
+        "size: median eta_hat for a wheel, the largest |fs_hat| (rad, signed) for a sensor. "
+        f"torque RMS: a wheel's commanded torque over the {DECISIONS['eta_window_s']:g} s "
+        "eta window when the alarm rose (averaged over "
+        f"{DECISIONS['eta_smooth_s']:g} s first, as eta_hat is), what its eta_hat had to go "
+        "on: a loss changes the torque by (1 - eta) times this.",
         "",
         "## Thresholds",
         "",
