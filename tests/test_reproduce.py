@@ -356,7 +356,7 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     for label in labels:
         est = np.load(out / "runs" / label / "estimates.npz")
         truth = np.load(out / "runs" / label / "truth.npz")
-        assert set(ESTIMATE_ARRAYS) | {"eta_hat"} <= set(est.files)
+        assert set(ESTIMATE_ARRAYS) | {"eta_hat", "excitation"} <= set(est.files)
         assert {"eta", "fa", "fs"} <= set(truth.files)
         assert est["fa_hat"].shape == truth["fa"].shape == (1201, 4)
     # recompute one figure's numbers from the raw files: the healthy-wheel leakage of B-md
@@ -416,6 +416,9 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     n = round(rep.WORST_INTERVAL_S / 0.01)  # samples recorded every 0.01 s
     sums = [e2["md"][k : k + n].sum() for k in range(e2["md"].size)]
     v = metrics["target_values_per_run"]["B-md"]
+    b_est = np.load(out / "runs" / "B-md" / "estimates.npz")
+    b_u = np.load(out / "runs" / "B-md" / "truth.npz")["u"]
+    np.testing.assert_allclose(b_est["excitation"], excitation(b_est["t"], b_u, **rep.ETA_SETTINGS))
     # wheel 4's torque, averaged over eta_smooth_s as the ratio does, over the eta window
     # that ends where its eta_hat is worst; and its median over the target's samples
     u4 = np.load(out / "runs" / "B-md" / "truth.npz")["u"][:, 3]

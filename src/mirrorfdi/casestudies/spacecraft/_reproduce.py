@@ -88,6 +88,9 @@ def _after_event(t: float) -> str:
 
 
 SETTLE_S = 5.0  # targets are checked from 5 s after an onset (and after the first 5 s)
+#: What a run's estimates.npz holds (reproduce and diagnose; `mirrorfdi observe` writes the
+#: same): the observer's arrays, eta_hat, and the excitation it divides by.
+SAVED_ESTIMATES = ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
 #: The wheels' null direction n of the default pyramid (A n = 0): torques along it move
 #: nothing, so the outputs cannot see that part of an actuator-fault estimate.
 NULL_DIRECTION = np.array([1.0, -1.0, 1.0, -1.0]) / 2.0
@@ -145,7 +148,7 @@ def method_observer(system, method: str, trained: Path | None = None, shared: bo
 
 def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.ndarray]:
     """Co-simulate one run; the observer's `ESTIMATE_ARRAYS`, ``eta_hat``, and the truth."""
-    from ...decisions import effectiveness
+    from ...decisions import effectiveness, excitation
     from ...observers import from_trajectory
     from . import run_scenario, scenario
 
@@ -161,6 +164,7 @@ def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.
     run = from_trajectory(system, obs, traj).raise_if_diverged()
     out = run.arrays()
     out["eta_hat"] = effectiveness(out["t"], np.asarray(run.u), out["fa_hat"], **ETA_SETTINGS)
+    out["excitation"] = excitation(out["t"], np.asarray(run.u), **ETA_SETTINGS)
     chosen = scenario(spec.scenario)
     out.update(
         u=np.asarray(run.u),
@@ -379,8 +383,8 @@ def targets_of_run(
 
     # the commanded torque's RMS over the eta window ending at each sample, what the ratio
     # divides by: how much it had to go on (the report compares the worst moment's with
-    # the median over the target's own samples)
-    torque_rms = excitation(t, r["u"], **ETA_SETTINGS)
+    # the median over the target's own samples); runs saved before it was recorded lack it
+    torque_rms = r["excitation"] if "excitation" in r else excitation(t, r["u"], **ETA_SETTINGS)
 
     def eta_worst(key, i, values, where):
         worst(key, values, where)
@@ -653,10 +657,7 @@ def reproduce(
         results[spec] = r
         folder = out / "runs" / spec.label
         folder.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(
-            folder / "estimates.npz",
-            **{k: r[k] for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "r", "missing")},
-        )
+        np.savez_compressed(folder / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
         np.savez_compressed(
             folder / "truth.npz",
             **{k: r[k] for k in ("t", "x", "eta", "fa", "fs", "u", "fa_active", "fs_active")},
@@ -1188,13 +1189,7 @@ def diagnose(
         threshold = calibration.threshold
         threshold_source = f"calibrated on {calibration_runs} fault-free runs, noise {noise_std:g}"
     det = decide(r, threshold, system)
-    np.savez_compressed(
-        out / "estimates.npz",
-        **{
-            k: r[k]
-            for k in ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
-        },
-    )
+    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
     wheels = list(system.actuator_fault_names)
 
     def event_json(e):
