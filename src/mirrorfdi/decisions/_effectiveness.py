@@ -32,16 +32,23 @@ def _trailing(a, n: int, mean: bool = False):
     return total / (np.arange(1, len(a) + 1) - start)[:, None] if mean else total
 
 
-def _prepared(t, u, fa_hat, window, smooth):
-    """Checked arrays, the sample step, the window in samples, and u and fa_hat after the
-    trailing mean over ``smooth``."""
-    t, u, fa_hat = (np.asarray(a, dtype=float) for a in (t, u, fa_hat))
-    if t.ndim != 1 or u.shape != fa_hat.shape or u.shape[:1] != t.shape:
+def _prepared(t, signals, window, smooth):
+    """``t`` and the (N, m) ``signals`` checked, the signals after the trailing mean over
+    ``smooth``, and the window in samples."""
+    t = np.asarray(t, dtype=float)
+    signals = [np.asarray(a, dtype=float) for a in signals]
+    if (
+        t.ndim != 1
+        or any(a.shape != signals[0].shape for a in signals)
+        or (signals[0].shape[:1] != t.shape)
+    ):
         raise ShapeError(
-            f"expected t (N,), u and fa_hat (N, m) alike; got {t.shape}, {u.shape}, {fa_hat.shape}."
+            f"expected t (N,), u and fa_hat (N, m) alike; got {t.shape}, "
+            + ", ".join(str(a.shape) for a in signals)
+            + "."
         )
     if len(t) < 2:
-        return t, u, fa_hat, 1
+        return t, signals, 1
     dt = (t[-1] - t[0]) / (len(t) - 1)
     if not window >= dt:
         raise ValueError(f"window must be at least one sample ({dt:g} s), got {window!r} s.")
@@ -49,8 +56,8 @@ def _prepared(t, u, fa_hat, window, smooth):
         raise ValueError(f"smooth must lie in [0, window = {window:g}] s, got {smooth!r} s.")
     k = int(round(smooth / dt))
     if k > 1:
-        u, fa_hat = _trailing(u, k, mean=True), _trailing(fa_hat, k, mean=True)
-    return t, u, fa_hat, int(round(window / dt))
+        signals = [_trailing(a, k, mean=True) for a in signals]
+    return t, signals, int(round(window / dt))
 
 
 def effectiveness(
@@ -70,7 +77,7 @@ def effectiveness(
     its largest window energy so far the ratio is meaningless, and the last meaningful value
     is held (1 before the first one).
     """
-    t, u, fa_hat, n = _prepared(t, u, fa_hat, window, smooth)
+    t, (u, fa_hat), n = _prepared(t, (u, fa_hat), window, smooth)
     if len(t) < 2:
         return np.ones_like(u)
     num, energy = _trailing(fa_hat * u, n), _trailing(u * u, n)
@@ -96,7 +103,7 @@ def excitation(
     effectiveness changes the torque by $(1 - \eta)$ times this, so where it is small the
     ratio has little to go on.
     """
-    t, u, _, n = _prepared(t, u, np.zeros_like(np.asarray(u, dtype=float)), window, smooth)
+    t, (u,), n = _prepared(t, (u,), window, smooth)
     if len(t) < 2:
         return np.abs(u)
     return np.sqrt(_trailing(u * u, n, mean=True))
