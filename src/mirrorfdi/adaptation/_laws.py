@@ -6,7 +6,7 @@ $z = G_f(\hat x)^T M L r$; sensors: $(E^T r)_j$):
 $$\dot w_j = \frac{\gamma_j\, K_j^{-1}\phi\, e_j}{1 + \|\phi\|^2/c^2} - \sigma w_j,$$
 
 with $K_j = \nabla^2\psi$ of the mirror map (the identity for gradient descent). The sign is
-the descent direction of $\tfrac12\|r\|^2$ (SPEC section 4): the paper prints it with a minus,
+the descent direction of $\tfrac12\|r\|^2$ (docs/adaptation.md): the paper prints it with a minus,
 which in the scalar case $\dot x = u + f_a$, $y = x$ gives $s^2 + Ls - \gamma L = 0$, an
 unstable loop. ``normalisation=None`` is the raw law ($c = \infty$).
 

@@ -1,4 +1,4 @@
-r"""Detection and isolation from fault estimates (SPEC section 5).
+r"""Detection and isolation from fault estimates.
 
 Each channel has a non-negative *statistic* $s(t)$ that is zero when the channel is healthy
 and estimated exactly: $|1 - \hat\eta_i|$ for an actuator, $|\hat f_{s,j}|$ for a sensor.
@@ -267,7 +267,7 @@ def thresholds_from_peaks(
 def fdi_statistics(
     eta_hat: Float[np.ndarray, "N m"], fs_hat: Float[np.ndarray, "N q"]
 ) -> Float[np.ndarray, "N m+q"]:
-    r"""The SPEC-5 statistics side by side: $|1 - \hat\eta|$ per actuator, $|\hat f_s|$ per
+    r"""The statistics side by side: $|1 - \hat\eta|$ per actuator, $|\hat f_s|$ per
     sensor channel."""
     eta_hat, fs_hat = np.asarray(eta_hat, dtype=float), np.asarray(fs_hat, dtype=float)
     if eta_hat.ndim != 2 or fs_hat.ndim != 2 or eta_hat.shape[0] != fs_hat.shape[0]:

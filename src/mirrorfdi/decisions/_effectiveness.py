@@ -1,4 +1,4 @@
-r"""Actuator effectiveness from the fault estimate over a trailing window (SPEC section 5).
+r"""Actuator effectiveness from the fault estimate over a trailing window.
 
 A loss of effectiveness makes $f_{a,i} = (\eta_i - 1)u_i$, so over the window
 $(t_k - T, t_k]$ (the last $T / \Delta t$ samples) the least-squares effectiveness is

@@ -1,4 +1,4 @@
-r"""How well alarms matched the faults of a run whose truth is known (SPEC section 5).
+r"""How well alarms matched the faults of a run whose truth is known (docs/decisions.md).
 
 A *fault window* is a maximal interval where a channel is faulty. It is *detected* when the
 channel's alarm is on at some sample in $[a, b + g]$ (``grace`` $g$ allows for the estimate's

@@ -1,4 +1,4 @@
-r"""How well an observer estimated a run whose truth is known (SPEC section 5).
+r"""How well an observer estimated a run whose truth is known (docs/decisions.md).
 
 Per fault channel: the RMSE of the estimate while the channel is faulty and while it is
 healthy (there the estimate *is* the error, its leakage), and the peak healthy leakage

@@ -1,4 +1,4 @@
-r"""The adaptive observer of SPEC section 4, co-simulated through the simulator's slot.
+r"""The paper's adaptive observer (docs/observers.md), co-simulated in the simulator's slot.
 
 $$\dot{\hat x} = f(\hat x) + g(\hat x)u + G_f(\hat x)\hat f_a + L(y - \hat y),\qquad
 \hat y = h(\hat x) + E\hat f_s,$$

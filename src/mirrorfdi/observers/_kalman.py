@@ -1,4 +1,4 @@
-r"""Augmented-state Kalman filters: the baselines a user would otherwise write (SPEC 8).
+r"""Augmented-state Kalman filters: the baselines a user would otherwise write.
 
 The state is extended with each actuator channel's effectiveness $\eta$ and each sensor
 channel's fault $f_s$, both random walks: $z = (x, \eta, f_s)$,

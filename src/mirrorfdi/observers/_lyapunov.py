@@ -1,4 +1,4 @@
-r"""The Lyapunov monitor of SPEC section 4: an analysis of a run whose truth is known.
+r"""The observer's Lyapunov monitor (docs/observers.md): an analysis of a run whose truth is known.
 
 $$V(t) = \tfrac12 e^T M e + \sum_i \frac{1}{\gamma_{a,i}} D_{\psi_a}(w^*_{a,i} \,\|\, w_{a,i})
         + \sum_j \frac{1}{\gamma_{s,j}} D_{\psi_s}(w^*_{s,j} \,\|\, w_{s,j}),\qquad

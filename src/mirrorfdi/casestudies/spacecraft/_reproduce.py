@@ -1,11 +1,11 @@
-r"""The paper's numerical case study, reproduced end to end (SPEC sections 5, 7 and 8).
+r"""The paper's numerical case study, reproduced end to end (docs/decisions.md).
 
 Scenarios A and B, each with every method (MD and GD with the learned features, and the
 augmented-state EKF and UKF), without noise and with attitude / rate noise of std
 `NOISE_STD` for several seeds. Decision thresholds are calibrated per method on fault-free
 runs with the same noise (`DECISIONS`), and the same settings serve every scenario: nothing
 is tuned per scenario. What comes out: per run the raw estimates and the truth, metrics,
-alarms and events; across runs the tables, the issue's targets and the paper's claims, each
+alarms and events; across runs the tables, our Scenario-B targets and the paper's claims, each
 checked from the numbers computed here.
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from ..._core.errors import DivergenceError
 
-NOISE_STD = 1e-4  # rad on attitude, rad/s on rates (SPEC 7)
+NOISE_STD = 1e-4  # rad on attitude, rad/s on rates
 METHODS = ("md", "gd", "ekf", "ukf")
 #: Record every 10th 1 ms sample (100 Hz): what the decisions, metrics and figures use.
 SAVE_EVERY = 10
@@ -49,7 +49,7 @@ DECISIONS = {
 }
 #: `effectiveness` keywords from `DECISIONS`.
 ETA_SETTINGS = {"window": DECISIONS["eta_window_s"], "smooth": DECISIONS["eta_smooth_s"]}
-#: Augmented-state filters (SPEC 8): z = (x, eta, fs) diagonals. P0: the observer's initial
+#: Augmented-state filters: z = (x, eta, fs) diagonals. P0: the observer's initial
 #: attitude error (5 mrad), exact rates, and sensors that start healthy (1e-8 rad^2: with
 #: 1e-4, as much as the attitude, the filters split the 5 mrad start error between attitude
 #: and sensor states, which the outputs cannot tell apart, and kept 2.5 mrad in both); R: the
@@ -369,7 +369,7 @@ def evaluate(r: dict, detection, system) -> dict:
 def targets_of_run(
     r: dict, ev: dict, gd_ev: dict | None, gd_run: dict | None = None
 ) -> dict[str, float | None]:
-    """The values the issue's Scenario-B targets are stated on, for one MD run (``gd_ev``
+    """The values our Scenario-B targets are stated on, for one MD run (``gd_ev``
     and ``gd_run``: GD's evaluation and arrays on the same run, for the MD / GD ratios)."""
     from ...decisions import excitation
 
@@ -523,7 +523,7 @@ def _in_healthy_band(peak) -> bool:
 
 
 def claims(table: dict) -> list[dict]:
-    """The paper's three claims (SPEC 8), checked on the clean runs and on the noise median.
+    """The paper's three claims, checked on the clean runs and on the noise median.
 
     ``table[(scenario, method, "clean"|"noise")]`` is a run summary (medians for noise)."""
     out = []
@@ -901,7 +901,7 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
     lines = [
         "# mirrorfdi: the spacecraft case study, reproduced",
         "",
-        f"Scenarios A and B of SPEC section 7, {s['horizon_s']:g} s, methods "
+        f"The paper's Scenarios A and B (docs/spacecraft.md), {s['horizon_s']:g} s, methods "
         f"{', '.join(m.upper() for m in methods)} (MD and GD with the learned features); "
         f"without noise and with noise std {s['noise_std']:g} rad and rad/s over {seeds} "
         "seeds (noise rows: medians over the seeds). Decision thresholds calibrated per method "
