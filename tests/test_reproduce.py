@@ -275,6 +275,8 @@ def test_the_notes_on_misses_give_their_numbers_in_the_report_units():
         "eta_w4_max_deviation_after_5s_at_s": 14.69,
         "eta_w4_max_deviation_after_5s_torque_rms": 0.88e-3,  # N m
         "eta_w4_max_deviation_after_5s_torque_rms_median": 23e-3,
+        "eta_w4_max_deviation_after_5s_outside_band_s": 1.66,
+        "eta_w4_max_deviation_after_5s_span_s": 55.0,
         "actuator_rmse_md_over_gd": 1.1,
         "actuator_error_worst_interval_from_s": 20.0,
         "actuator_error_worst_interval_saturated_wheels": 4,
@@ -289,8 +291,15 @@ def test_the_notes_on_misses_give_their_numbers_in_the_report_units():
     metrics = {
         "target_values_per_run": {"B-md": values},
         "targets": [dict(r, clean_met=False) for r in rows],
+        "target_values_other_methods_B_clean": {
+            "gd": {"eta_w4_max_deviation_after_5s_outside_band_s": 10.64},
+            "ukf": {},  # a method without the value is left out, not shown as a dash
+        },
     }
     text = "\n".join(rep._target_notes(metrics))
+    assert (
+        "; out of the 0.05 band for 1.7 s of the target's 55 s (GD 11 s on the same run)." in text
+    )
     assert (
         "RMS of 0.88 mN m over the 4 s window (median over the target's samples: 23 mN m)" in text
     )
@@ -431,6 +440,22 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     assert v["eta_w4_max_deviation_after_5s_torque_rms"] == pytest.approx(rms[k])
     median = np.median(rms[round(rep.SETTLE_S / 0.01) :])
     assert v["eta_w4_max_deviation_after_5s_torque_rms_median"] == pytest.approx(median)
+    # how long each eta target's estimate was out of its band, from the raw files
+    b_truth = np.load(out / "runs" / "B-md" / "truth.npz")
+    after = b_est["t"] >= rep.SETTLE_S
+    for i in rep.HEALTHY_WHEELS:
+        key = f"eta_w{i + 1}_max_deviation_after_5s"
+        outside = np.abs(b_est["eta_hat"][after, i] - 1.0) > rep.ETA_BAND
+        assert v[key + "_outside_band_s"] == pytest.approx(0.01 * outside.sum())
+        assert v[key + "_span_s"] == pytest.approx(0.01 * after.sum())
+    for i, (a, b) in rep.FAULTY_WHEELS.items():
+        w = (b_est["t"] >= a + rep.SETTLE_S) & (b_est["t"] <= b)
+        outside = np.abs(b_est["eta_hat"][w, i] - b_truth["eta"][w, i]) > rep.ETA_BAND
+        key = f"eta_w{i + 1}_max_error_from_5s"
+        if w.any():
+            assert v[key + "_outside_band_s"] == pytest.approx(0.01 * outside.sum())
+    gd_clean = metrics["target_values_other_methods_B_clean"]["gd"]
+    assert set(gd_clean) >= {"eta_w4_max_deviation_after_5s_outside_band_s"}
     k = int(np.argmax(sums))
     assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)
     assert v["actuator_error_share_md"] == pytest.approx(sums[k] / e2["md"].sum())

@@ -88,6 +88,9 @@ def _after_event(t: float) -> str:
 
 
 SETTLE_S = 5.0  # targets are checked from 5 s after an onset (and after the first 5 s)
+#: How near its truth an effectiveness estimate is held by the targets (and how near 1 a
+#: healthy wheel's).
+ETA_BAND = 0.05
 #: What a run's estimates.npz holds (reproduce and diagnose; `mirrorfdi observe` writes the
 #: same): the observer's arrays, eta_hat, and the excitation it divides by.
 SAVED_ESTIMATES = ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
@@ -392,6 +395,10 @@ def targets_of_run(
             k = int(np.searchsorted(t, out[key + "_at_s"]))
             out[key + "_torque_rms"] = float(torque_rms[k, i])
             out[key + "_torque_rms_median"] = float(np.median(torque_rms[where, i]))
+        # a peak can be a blip or the whole window: how long the estimate was out of band
+        dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+        out[key + "_outside_band_s"] = dt * int(np.sum(np.abs(values[where]) > ETA_BAND))
+        out[key + "_span_s"] = dt * int(np.sum(where))
 
     for i, (a, b) in FAULTY_WHEELS.items():
         w = (t >= a + SETTLE_S) & (t <= b)
@@ -455,10 +462,10 @@ def _actuator_error_concentration(t, md: dict, gd: dict) -> dict[str, float | in
 
 #: (key, rule, limit) of each target; rule "le": value <= limit.
 TARGET_RULES = [
-    ("eta_w2_max_error_from_5s", "le", 0.05, "wheel 2: |eta_hat - eta| from 5 s after onset"),
-    ("eta_w3_max_error_from_5s", "le", 0.05, "wheel 3: |eta_hat - eta| from 5 s after onset"),
-    ("eta_w1_max_deviation_after_5s", "le", 0.05, "wheel 1: |eta_hat - 1| after 5 s"),
-    ("eta_w4_max_deviation_after_5s", "le", 0.05, "wheel 4: |eta_hat - 1| after 5 s"),
+    ("eta_w2_max_error_from_5s", "le", ETA_BAND, "wheel 2: |eta_hat - eta| from 5 s after onset"),
+    ("eta_w3_max_error_from_5s", "le", ETA_BAND, "wheel 3: |eta_hat - eta| from 5 s after onset"),
+    ("eta_w1_max_deviation_after_5s", "le", ETA_BAND, "wheel 1: |eta_hat - 1| after 5 s"),
+    ("eta_w4_max_deviation_after_5s", "le", ETA_BAND, "wheel 4: |eta_hat - 1| after 5 s"),
     ("healthy_wheel_alarms", "le", 0, "alarms on wheels 1 and 4"),
     ("fs_r_rmse_over_fault_rms", "le", 0.2, "roll sensor: RMSE / fault RMS over its window"),
     ("fs_p_rmse_over_fault_rms", "le", 0.2, "pitch sensor: RMSE / fault RMS over its window"),
@@ -723,11 +730,12 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
     targets = check_targets(target_values[0], target_values[1:])
     # the same targets for every other method: how hard each one is, not a ranking (the
     # MD / GD ratios have no counterpart and are left out)
-    others = {}
+    others, others_clean = {}, {}
     for m in methods:
         if m != "md":
             runs_m = [dataclasses.replace(s, method=m) for s in md_b]
             values = [targets_of_run(results[s], evaluations[s], None) for s in runs_m]
+            others_clean[m] = values[0]
             others[m] = [
                 row
                 for row in check_targets(values[0], values[1:])
@@ -751,6 +759,7 @@ def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, 
         "targets": targets,
         "target_values_per_run": {s.label: v for s, v in zip(md_b, target_values)},
         "targets_other_methods": others,
+        "target_values_other_methods_B_clean": others_clean,
         "claims": claim_rows,
         "runs": {s.label: evaluations[s] for s in specs},
     }
@@ -1371,7 +1380,10 @@ def _target_notes(metrics) -> list[str]:
                     f"{DECISIONS['eta_window_s']:g} s window (median over the target's "
                     f"samples: {_num(v[key + '_torque_rms_median'], 1e3, '.2g')} mN m)"
                 )
-            notes.append(f"- {row['what']}: {_num(v[key])}, worst at {at}{torque}.")
+            notes.append(
+                f"- {row['what']}: {_num(v[key])}, worst at {at}{torque}"
+                f"{_outside_band(metrics, key)}."
+            )
         else:
             notes.append(f"- {row['what']}: {_num(v[key])} against {row['rule']} {row['limit']:g}.")
     if not notes:
@@ -1390,6 +1402,25 @@ def _target_notes(metrics) -> list[str]:
         )
         return [head, "", *notes, "", tail, ""]
     return [head, "", *notes, ""]
+
+
+def _outside_band(metrics, key: str) -> str:
+    """How long an eta target's estimate was out of its band on the run without noise, for
+    MD and for the other methods on the same run."""
+    v = metrics["target_values_per_run"]["B-md"]
+    if key + "_outside_band_s" not in v:
+        return ""
+    others = metrics.get("target_values_other_methods_B_clean") or {}
+    elsewhere = ", ".join(
+        f"{m.upper()} {_num(o[key + '_outside_band_s'], 1, '.2g')} s"
+        for m, o in others.items()
+        if key + "_outside_band_s" in o
+    )
+    return (
+        f"; out of the {ETA_BAND:g} band for {_num(v[key + '_outside_band_s'], 1, '.2g')} s "
+        f"of the target's {_num(v[key + '_span_s'], 1, '.3g')} s"
+        + (f" ({elsewhere} on the same run)" if elsewhere else "")
+    )
 
 
 def _concentration(v) -> str:
