@@ -269,6 +269,28 @@ def test_the_yaw_note_explains_the_start_only_when_the_target_is_missed_there():
     assert tail(True, 5.0) == ""
 
 
+def test_eta_settle_is_the_slowest_faulty_wheel_and_missing_if_one_never_settles():
+    def ev(times_and_faults):
+        key = f"eta_time_to_band_{rep.ETA_BAND:g}_s"
+        wheels = {
+            f"wheel {i + 1}": {key: time, "fault_time_s": fault, "rmse_fault": None}
+            for i, (time, fault) in enumerate(times_and_faults)
+        }
+        sensors = {name: {"rmse_fault": None} for name in ("roll", "pitch")}
+        return {
+            "summary": {},
+            "estimation": {"actuators": wheels, "sensors": sensors},
+            "detection": {"channels": {}, "false_alarms": 0, "missed": 0},
+        }
+
+    for wheels, expected in (
+        ([(None, 0.0), (3.47, 30.0), (5.27, 25.0), (None, 0.0)], 5.27),  # healthy ones: None
+        ([(None, 0.0), (3.47, 30.0), (None, 25.0), (None, 0.0)], None),  # one never settles
+        ([(None, 0.0), (0.0, 0.0)], None),  # no faulty wheel: nothing to settle
+    ):
+        assert rep._flat_summary(ev(wheels))["eta_settle_s"] == expected
+
+
 def test_the_notes_on_misses_give_their_numbers_in_the_report_units():
     values = {
         "eta_w4_max_deviation_after_5s": 0.112,

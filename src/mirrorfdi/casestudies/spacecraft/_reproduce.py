@@ -316,6 +316,7 @@ def evaluate(r: dict, detection, system) -> dict:
         state_names=system.state_names,
         eta=r["eta"],
         eta_hat=r["eta_hat"],
+        eta_band=ETA_BAND,
         eta_lag=DECISIONS["eta_window_s"] + DECISIONS["eta_smooth_s"],
     )
     active = np.concatenate([r["fa_active"], r["fs_active"]], axis=1)
@@ -605,6 +606,7 @@ def claims(table: dict) -> list[dict]:
 SUMMARY_COLUMNS = [
     ("actuator_fault_rmse", "fa RMSE (mN m)", 1e3),
     ("eta_mean_abs_error_faulty", "eta err faulty", 1.0),
+    ("eta_settle_s", "eta settle (s)", 1.0),
     ("healthy_wheel_leakage_rms", "leak RMS (mN m)", 1e3),
     ("healthy_wheel_leakage_peak", "leak peak (mN m)", 1e3),
     ("attitude_rmse", "attitude RMSE (mrad)", 1e3),
@@ -624,6 +626,13 @@ def _flat_summary(ev: dict) -> dict:
     s["fs_pitch_rmse"] = sensors["pitch"]["rmse_fault"]
     delays = [m["max_delay_s"] for m in ev["detection"]["channels"].values() if m["windows"]]
     s["max_delay_s"] = None if not delays or None in delays else max(delays)
+    # the slowest faulty wheel's time to the band, None where one never settles
+    settle = [
+        m[f"eta_time_to_band_{ETA_BAND:g}_s"]
+        for m in ev["estimation"]["actuators"].values()
+        if m["fault_time_s"] > 0
+    ]
+    s["eta_settle_s"] = None if not settle or None in settle else max(settle)
     s["false_alarms"] = ev["detection"]["false_alarms"]
     s["missed"] = ev["detection"]["missed"]
     return s
@@ -963,7 +972,12 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
     lines.append(markdown_table(header, rows))
     lines += [
         "fa RMSE over all wheels and the whole run; eta err: mean |eta_hat - eta| over the "
-        "faulty wheels' windows; leakage: fa_hat of wheels while healthy (RMS; peak after "
+        "faulty wheels' windows; eta settle: the slowest faulty wheel's time from its onset "
+        f"until eta_hat stays within {ETA_BAND:g} of the truth to the end of the window "
+        f"(less its last {DECISIONS['eta_window_s'] + DECISIONS['eta_smooth_s']:g} s, which "
+        "a windowed estimate cannot see recover; – where a wheel never settles, with noise in "
+        "any seed); leakage: "
+        "fa_hat of wheels while healthy (RMS; peak after "
         "5 s); attitude RMSE after 5 s; yaw peak: healthy yaw sensor estimate after 5 s; "
         "roll / pitch fs RMSE over their fault windows; delays, false alarms and missed "
         "detections from the calibrated alarms.",
