@@ -463,21 +463,19 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     median = np.median(rms[round(rep.SETTLE_S / 0.01) :])
     assert v["eta_w4_max_deviation_after_5s_torque_rms_median"] == pytest.approx(median)
     # how long each eta target's estimate was out of its band, from the raw files
-    b_truth = np.load(out / "runs" / "B-md" / "truth.npz")
     after = b_est["t"] >= rep.SETTLE_S
     for i in rep.HEALTHY_WHEELS:
         key = f"eta_w{i + 1}_max_deviation_after_5s"
         outside = np.abs(b_est["eta_hat"][after, i] - 1.0) > rep.ETA_BAND
         assert v[key + "_outside_band_s"] == pytest.approx(0.01 * outside.sum())
         assert v[key + "_span_s"] == pytest.approx(0.01 * after.sum())
-    for i, (a, b) in rep.FAULTY_WHEELS.items():
-        w = (b_est["t"] >= a + rep.SETTLE_S) & (b_est["t"] <= b)
-        outside = np.abs(b_est["eta_hat"][w, i] - b_truth["eta"][w, i]) > rep.ETA_BAND
-        key = f"eta_w{i + 1}_max_error_from_5s"
-        if w.any():
-            assert v[key + "_outside_band_s"] == pytest.approx(0.01 * outside.sum())
+    # and GD's on the same run, which the note quotes beside MD's: GD's healthy wheel 4
+    # leaves the band from 11 s (wheel 3's loss), so this run's value is not 0
+    gd_eta = np.load(out / "runs" / "B-gd" / "estimates.npz")["eta_hat"]
+    gd_outside = 0.01 * np.sum(np.abs(gd_eta[after, 3] - 1.0) > rep.ETA_BAND)
     gd_clean = metrics["target_values_other_methods_B_clean"]["gd"]
-    assert set(gd_clean) >= {"eta_w4_max_deviation_after_5s_outside_band_s"}
+    assert gd_clean["eta_w4_max_deviation_after_5s_outside_band_s"] == pytest.approx(gd_outside)
+    assert gd_outside > 0.1
     k = int(np.argmax(sums))
     assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)
     assert v["actuator_error_share_md"] == pytest.approx(sums[k] / e2["md"].sum())

@@ -976,9 +976,8 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
         f"until eta_hat stays within {ETA_BAND:g} of the truth to the end of the window "
         f"(less its last {DECISIONS['eta_window_s'] + DECISIONS['eta_smooth_s']:g} s, which "
         "a windowed estimate cannot see recover; – where a wheel never settles, with noise in "
-        "any seed); leakage: "
-        "fa_hat of wheels while healthy (RMS; peak after "
-        "5 s); attitude RMSE after 5 s; yaw peak: healthy yaw sensor estimate after 5 s; "
+        "any seed); leakage: fa_hat of wheels while healthy (RMS; peak after 5 s); "
+        "attitude RMSE after 5 s; yaw peak: healthy yaw sensor estimate after 5 s; "
         "roll / pitch fs RMSE over their fault windows; delays, false alarms and missed "
         "detections from the calibrated alarms.",
         "",
