@@ -1395,7 +1395,7 @@ def _target_notes(metrics) -> list[str]:
                 )
             notes.append(
                 f"- {row['what']}: {_num(v[key])}, worst at {at}{torque}"
-                f"{_outside_band(metrics, key)}."
+                f"{_outside_band(v, metrics.get('target_values_other_methods_B_clean'), key)}."
             )
         else:
             notes.append(f"- {row['what']}: {_num(v[key])} against {row['rule']} {row['limit']:g}.")
@@ -1417,16 +1417,14 @@ def _target_notes(metrics) -> list[str]:
     return [head, "", *notes, ""]
 
 
-def _outside_band(metrics, key: str) -> str:
-    """How long an eta target's estimate was out of its band on the run without noise, for
-    MD and for the other methods on the same run."""
-    v = metrics["target_values_per_run"]["B-md"]
+def _outside_band(v: dict, others: dict | None, key: str) -> str:
+    """How long an eta target's estimate was out of its band on the run without noise: MD's
+    ``v`` and the ``others`` methods' values on the same run."""
     if key + "_outside_band_s" not in v:
         return ""
-    others = metrics.get("target_values_other_methods_B_clean") or {}
     elsewhere = ", ".join(
         f"{m.upper()} {_num(o[key + '_outside_band_s'], 1, '.2g')} s"
-        for m, o in others.items()
+        for m, o in (others or {}).items()
         if key + "_outside_band_s" in o
     )
     return (
