@@ -197,10 +197,11 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path, mo
         assert est[name].shape == shape, name
     summary = json.loads((out / "metrics.json").read_text())
     # without --window / --smooth, the effectiveness settings the reproduction decides on
-    assert (summary["eta_window_s"], summary["eta_smooth_s"]) == (
-        3.0,
-        spacecraft.ETA_SETTINGS["smooth"],
-    )
+    assert (
+        summary["eta_window_s"],
+        summary["eta_smooth_s"],
+        summary["eta_min_excitation"],
+    ) == (3.0, spacecraft.ETA_SETTINGS["smooth"], spacecraft.ETA_SETTINGS["min_excitation"])
     wheel3 = summary["metrics"]["actuators"]["wheel 3"]
     assert wheel3["fault_time_s"] == pytest.approx(2.001)  # wheel 3 faulty from 10 s
     assert summary["metrics"]["actuators"]["wheel 2"]["rmse_fault"] is None  # from 20 s

@@ -172,6 +172,43 @@ def test_excitation_is_the_rms_of_the_averaged_input_over_the_window():
         excitation(t, u, window=0.3, smooth=0.5)
 
 
+def test_effectiveness_holds_its_last_value_where_the_input_is_below_min_excitation():
+    # A channel that is barely used for a while, whose estimate carries a small leak of
+    # another fault there: the ungated ratio reads the leak as a large change of
+    # effectiveness, the gated one holds the value from before, and both are the plain ratio
+    # wherever the input's RMS (`excitation`) is at least the gate.
+    t = np.arange(0.0, 20.0, 0.01)
+    level = np.where((t > 8) & (t < 12), 1e-3, 2e-2)  # N m: 1 mN m on [8, 12] s
+    u = (level * (1.0 + 0.5 * np.sin(2.0 * t)))[:, None]
+    eta = np.where(t < 14, 1.0, 0.6)[:, None]
+    leak = np.where((t > 8) & (t < 12), -1e-4, 0.0)[:, None]  # 0.1 mN m on the quiet span
+    fa_hat = (eta - 1.0) * u + leak
+    settings = {"window": 2.0, "smooth": 0.2}
+    plain = effectiveness(t, u, fa_hat, **settings)
+    gated = effectiveness(t, u, fa_hat, **settings, min_excitation=5e-3)
+    rms = excitation(t, u, **settings)[:, 0]
+    used = rms >= 5e-3
+    np.testing.assert_array_equal(gated[used], plain[used])
+    # brute force: below the gate, the value at the last sample at or above it
+    last = np.maximum.accumulate(np.where(used, np.arange(t.size), -1))
+    np.testing.assert_array_equal(gated[~used, 0], plain[last[~used], 0])
+    quiet = (t > 11) & (t < 12)
+    assert np.abs(plain[quiet, 0] - 1.0).min() > 0.05  # the leak alone: about 0.1
+    # held from the last sample at the gate, whose window had just begun to take in the
+    # quiet span (measured: 0.996)
+    assert np.abs(gated[quiet, 0] - 1.0).max() < 0.01
+    # the loss at 14 s, at full input, is found exactly once the window and the 0.2 s mean
+    # have left the healthy part
+    np.testing.assert_allclose(gated[t > 16.21, 0], 0.6, atol=1e-12)
+    # a gate above every RMS never uses the ratio: eta_hat stays 1
+    np.testing.assert_array_equal(
+        effectiveness(t, u, fa_hat, **settings, min_excitation=1.0), np.ones_like(u)
+    )
+    for bad in (-1e-3, np.nan):
+        with pytest.raises(ValueError, match="min_excitation must be >= 0"):
+            effectiveness(t, u, fa_hat, **settings, min_excitation=bad)
+
+
 def test_smoothing_removes_the_pull_of_input_noise_towards_full_effectiveness():
     """An estimator that follows only the slow part s of a noisy input u = s + n gives
     fa_hat = (eta - 1) s. Over a window the plain ratio then tends to

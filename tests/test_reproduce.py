@@ -13,7 +13,7 @@ from helpers import cli_said
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.cli._app import app
-from mirrorfdi.decisions import excitation
+from mirrorfdi.decisions import effectiveness, excitation
 from mirrorfdi.observers import ESTIMATE_ARRAYS, read_telemetry, telemetry_columns
 
 runner = CliRunner()
@@ -167,7 +167,9 @@ def test_diagnose_finds_the_first_faults_of_scenario_b_in_a_csv(recorded, tmp_pa
     # names it at the moment its alarm rose
     est = np.load(out / "estimates.npz")
     u = read_telemetry(folder / "b.csv", sc.Spacecraft()).u
-    np.testing.assert_allclose(est["excitation"], excitation(est["t"], u, **rep.ETA_SETTINGS))
+    np.testing.assert_allclose(
+        est["excitation"], excitation(est["t"], u, **rep.EXCITATION_SETTINGS)
+    )
     for e in diag["events"]:
         torque = e["torque_rms_at_detection_N_m"]
         if e["kind"] == "sensor":
@@ -449,7 +451,13 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
     v = metrics["target_values_per_run"]["B-md"]
     b_est = np.load(out / "runs" / "B-md" / "estimates.npz")
     b_u = np.load(out / "runs" / "B-md" / "truth.npz")["u"]
-    np.testing.assert_allclose(b_est["excitation"], excitation(b_est["t"], b_u, **rep.ETA_SETTINGS))
+    np.testing.assert_allclose(
+        b_est["excitation"], excitation(b_est["t"], b_u, **rep.EXCITATION_SETTINGS)
+    )
+    # the saved eta_hat is the decisions' (gated where the torque RMS is below 2 mN m)
+    np.testing.assert_array_equal(
+        b_est["eta_hat"], effectiveness(b_est["t"], b_u, b_est["fa_hat"], **rep.ETA_SETTINGS)
+    )
     # wheel 4's torque, averaged over eta_smooth_s as the ratio does, over the eta window
     # that ends where its eta_hat is worst; and its median over the target's samples
     u4 = np.load(out / "runs" / "B-md" / "truth.npz")["u"][:, 3]
@@ -469,12 +477,12 @@ def test_reproduce_writes_every_run_and_the_report(tmp_path):
         outside = np.abs(b_est["eta_hat"][after, i] - 1.0) > rep.ETA_BAND
         assert v[key + "_outside_band_s"] == pytest.approx(0.01 * outside.sum())
         assert v[key + "_span_s"] == pytest.approx(0.01 * after.sum())
-    # and GD's on the same run, which the note quotes beside MD's: GD's healthy wheel 4
-    # leaves the band from 11 s (wheel 3's loss), so this run's value is not 0
+    # and GD's on the same run, which the note quotes beside MD's: GD's healthy wheel 1
+    # leaves the band after wheel 3's loss (0.6 s of this run's 7 s), so the value is not 0
     gd_eta = np.load(out / "runs" / "B-gd" / "estimates.npz")["eta_hat"]
-    gd_outside = 0.01 * np.sum(np.abs(gd_eta[after, 3] - 1.0) > rep.ETA_BAND)
+    gd_outside = 0.01 * np.sum(np.abs(gd_eta[after, 0] - 1.0) > rep.ETA_BAND)
     gd_clean = metrics["target_values_other_methods_B_clean"]["gd"]
-    assert gd_clean["eta_w4_max_deviation_after_5s_outside_band_s"] == pytest.approx(gd_outside)
+    assert gd_clean["eta_w1_max_deviation_after_5s_outside_band_s"] == pytest.approx(gd_outside)
     assert gd_outside > 0.1
     k = int(np.argmax(sums))
     assert v["actuator_error_worst_interval_from_s"] == pytest.approx(0.01 * k)

@@ -362,6 +362,12 @@ def observe(
         help="Trailing mean of u and fa_hat before the effectiveness ratio (s; 0: none; "
         "default: the case study's, at most --window).",
     ),
+    min_excitation: float | None = typer.Option(
+        None,
+        min=0.0,
+        help="Hold eta_hat where the input's RMS over the window is below this (units of u, "
+        "N m for the spacecraft; 0: never; default: the case study's).",
+    ),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder (created if missing)."
     ),
@@ -383,6 +389,8 @@ def observe(
     smooth = min(study.ETA_SETTINGS["smooth"], window) if smooth is None else smooth
     if smooth > window:
         raise typer.BadParameter(f"--smooth {smooth:g} s must not exceed --window {window:g} s.")
+    if min_excitation is None:
+        min_excitation = study.ETA_SETTINGS.get("min_excitation", 0.0)
     # the file is read and checked before the seconds of gain design
     tel = None if telemetry is None else read_telemetry(telemetry, model)
     out.mkdir(parents=True, exist_ok=True)
@@ -419,7 +427,12 @@ def observe(
             )
     estimates = run.arrays()
     eta_hat = effectiveness(
-        estimates["t"], np.asarray(run.u), estimates["fa_hat"], window=window, smooth=smooth
+        estimates["t"],
+        np.asarray(run.u),
+        estimates["fa_hat"],
+        window=window,
+        smooth=smooth,
+        min_excitation=min_excitation,
     )
     # what each eta_hat had to go on (the input RMS its ratio divides by)
     torque_rms = excitation(estimates["t"], np.asarray(run.u), window=window, smooth=smooth)
@@ -452,6 +465,7 @@ def observe(
         "missing_samples": int(estimates["missing"].sum()),
         "eta_window_s": window,
         "eta_smooth_s": smooth,
+        "eta_min_excitation": min_excitation,
         "observer": {
             **study.OBSERVER_DEFAULTS,
             **(study.LEARNED_OVERRIDES if features is Features.learned else {}),

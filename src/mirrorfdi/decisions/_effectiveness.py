@@ -68,20 +68,30 @@ def effectiveness(
     window: float,
     smooth: float = 0.0,
     min_energy: float = 1e-6,
+    min_excitation: float = 0.0,
 ) -> Float[np.ndarray, "N m"]:
     r"""$\hat\eta$ (N, m) at each sample, over a trailing ``window`` (s).
 
     Until a full window has elapsed the available samples are used. ``smooth`` (s, 0: none,
     the plain ratio) is the trailing interval over which u and fa_hat are averaged first,
-    also causal. Where a channel's input energy in the window is below ``min_energy`` times
-    its largest window energy so far the ratio is meaningless, and the last meaningful value
-    is held (1 before the first one).
+    also causal. The ratio is not used, and the last used value is held (1 before the first
+    one), where a channel's input energy in the window is below ``min_energy`` times its
+    largest window energy so far (the ratio is meaningless), or where the input's RMS over
+    the window (what `excitation` returns) is below ``min_excitation`` (units of u; 0: no
+    such bound). Why the second: an error $e$ in $\hat f_a$ moves $\hat\eta$ by about
+    $e / u_{rms}$, so on a barely used channel a small leak of another fault into its
+    estimate reads as a large change of effectiveness, while a true loss there changes the
+    delivered input by at most $(1 - \eta)\,u_{rms}$.
     """
+    if not min_excitation >= 0.0:
+        raise ValueError(f"min_excitation must be >= 0 (units of u), got {min_excitation!r}.")
     t, (u, fa_hat), n = _prepared(t, (u, fa_hat), window, smooth)
     if len(t) < 2:
         return np.ones_like(u)
     num, energy = _trailing(fa_hat * u, n), _trailing(u * u, n)
     valid = energy > min_energy * np.maximum.accumulate(energy, axis=0)  # causal, too
+    if min_excitation > 0.0:
+        valid &= _trailing(u * u, n, mean=True) >= min_excitation**2
     ratio = np.where(valid, num / np.where(valid, energy, 1.0), np.nan)
     # hold the last meaningful value over the gaps (and 0, i.e. eta = 1, before any)
     index = np.where(valid, np.arange(len(t))[:, None], -1)

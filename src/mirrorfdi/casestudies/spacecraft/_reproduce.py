@@ -35,6 +35,12 @@ DECISIONS = {
     # s: u and fa_hat averaged over the observer's time constant (1 / 5 1/s) before the
     # ratio, so that the noise in u does not pull eta_hat towards 1 (docs/decisions.md)
     "eta_smooth_s": 0.2,
+    # N m: eta_hat is held where a wheel's torque RMS over the window (after the 0.2 s mean)
+    # is below this. Another fault's leak into a wheel's estimate, 0.08 mN m (median on the
+    # tuning scenarios), would read as a 0.05 change of effectiveness at 1.5 mN m; 2 mN m is
+    # the largest gate of the grid 1.5 / 2 / 2.5 / 3 that kept every method's longest
+    # detection delay on those scenarios within 0.4 s of the ungated one (docs/decisions.md)
+    "eta_min_excitation_N_m": 2e-3,
     "dwell_s": 0.25,  # above the threshold this long to raise an alarm
     "clear_after_s": 1.0,  # below it this long to clear one (sinusoidal faults cross zero)
     "arm_after_s": 5.0,  # the observer's start transient (5 mrad initial error) is not a fault
@@ -48,7 +54,13 @@ DECISIONS = {
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
 #: `effectiveness` keywords from `DECISIONS`.
-ETA_SETTINGS = {"window": DECISIONS["eta_window_s"], "smooth": DECISIONS["eta_smooth_s"]}
+ETA_SETTINGS = {
+    "window": DECISIONS["eta_window_s"],
+    "smooth": DECISIONS["eta_smooth_s"],
+    "min_excitation": DECISIONS["eta_min_excitation_N_m"],
+}
+#: `excitation` keywords: the same window and mean.
+EXCITATION_SETTINGS = {k: ETA_SETTINGS[k] for k in ("window", "smooth")}
 #: Augmented-state filters: z = (x, eta, fs) diagonals. P0: the observer's initial
 #: attitude error (5 mrad), exact rates, and sensors that start healthy (1e-8 rad^2: with
 #: 1e-4, as much as the attitude, the filters split the 5 mrad start error between attitude
@@ -167,7 +179,7 @@ def simulate_run(spec: RunSpec, system, obs, *, horizon: float) -> dict[str, np.
     run = from_trajectory(system, obs, traj).raise_if_diverged()
     out = run.arrays()
     out["eta_hat"] = effectiveness(out["t"], np.asarray(run.u), out["fa_hat"], **ETA_SETTINGS)
-    out["excitation"] = excitation(out["t"], np.asarray(run.u), **ETA_SETTINGS)
+    out["excitation"] = excitation(out["t"], np.asarray(run.u), **EXCITATION_SETTINGS)
     chosen = scenario(spec.scenario)
     out.update(
         u=np.asarray(run.u),
@@ -388,7 +400,9 @@ def targets_of_run(
     # the commanded torque's RMS over the eta window ending at each sample, what the ratio
     # divides by: how much it had to go on (the report compares the worst moment's with
     # the median over the target's own samples); runs saved before it was recorded lack it
-    torque_rms = r["excitation"] if "excitation" in r else excitation(t, r["u"], **ETA_SETTINGS)
+    torque_rms = (
+        r["excitation"] if "excitation" in r else excitation(t, r["u"], **EXCITATION_SETTINGS)
+    )
 
     def eta_worst(key, i, values, where):
         worst(key, values, where)
@@ -1195,7 +1209,7 @@ def diagnose(
         a = run.arrays()
         a["eta_hat"] = effectiveness(a["t"], np.asarray(run.u), a["fa_hat"], **ETA_SETTINGS)
         # what each eta_hat had to go on: a loss changes the torque by (1 - eta) times this
-        a["excitation"] = excitation(a["t"], np.asarray(run.u), **ETA_SETTINGS)
+        a["excitation"] = excitation(a["t"], np.asarray(run.u), **EXCITATION_SETTINGS)
         return a, run
 
     say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
