@@ -133,7 +133,7 @@ def main():
         "longest delay (s)",
         "mean |eta_hat - eta|",
     ):
-        table.add_column(column)
+        table.add_column(column, no_wrap=True)
     for method in rep.METHODS:
         with console.status(f"{method}: simulating the tuning and calibration runs"):
             runs, calibration = tuning_runs(method, system), calibration_runs(method, system)
@@ -153,7 +153,7 @@ def main():
             table.add_row(
                 method,
                 f"{1e3 * gate:g}",
-                " ".join(f"{x:.3f}" for x in thr),
+                "/".join(f"{x:.2f}" for x in thr),
                 str(fa),
                 f"{miss} of {n}",
                 f"{delay:.2f}",
