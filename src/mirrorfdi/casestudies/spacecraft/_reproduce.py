@@ -1011,7 +1011,11 @@ def _report(metrics, table, methods, seeds, markdown_table) -> str:
     lines.append(markdown_table(["method"] + names + ["runs"], rows))
     d = s["decisions"]
     lines += [
-        f"Statistics |1 - eta_hat| per wheel and |fs_hat| (rad) per sensor; alarm after "
+        f"Statistics |1 - eta_hat| per wheel and |fs_hat| (rad) per sensor, eta_hat over "
+        f"{d['eta_window_s']:g} s of u and fa_hat averaged over {d['eta_smooth_s']:g} s, and "
+        f"held where the wheel's torque RMS over that window is below "
+        f"{d['eta_min_excitation_N_m'] * 1e3:g} mN m (a leak of another fault into a barely "
+        "used wheel's estimate is not read as a loss); alarm after "
         f"{d['dwell_s']:g} s above, clear after {d['clear_after_s']:g} s below, armed from "
         f"{d['arm_after_s']:g} s; threshold = {d['margin']:g} x the largest fault-free peak "
         f"of the dwell-filtered statistic (with {seeds} calibration runs a per-run "
