@@ -193,7 +193,7 @@ def test_effectiveness_holds_its_last_value_where_the_input_is_below_min_excitat
     last = np.maximum.accumulate(np.where(used, np.arange(t.size), -1))
     np.testing.assert_array_equal(gated[~used, 0], plain[last[~used], 0])
     quiet = (t > 11) & (t < 12)
-    assert np.abs(plain[quiet, 0] - 1.0).min() > 0.05  # the leak alone: about 0.1
+    assert np.abs(plain[quiet, 0] - 1.0).min() > 0.05  # the leak alone: about 0.08
     # held from the last sample at the gate, whose window had just begun to take in the
     # quiet span (measured: 0.996)
     assert np.abs(gated[quiet, 0] - 1.0).max() < 0.01
