@@ -90,8 +90,9 @@ def effectiveness(
         return np.ones_like(u)
     num, energy = _trailing(fa_hat * u, n), _trailing(u * u, n)
     valid = energy > min_energy * np.maximum.accumulate(energy, axis=0)  # causal, too
-    if min_excitation > 0.0:
-        valid &= _trailing(u * u, n, mean=True) >= min_excitation**2
+    if min_excitation > 0.0:  # the window's mean of u^2, as `excitation` squares it
+        count = np.minimum(np.arange(1, len(t) + 1), n)[:, None]
+        valid &= energy / count >= min_excitation**2
     ratio = np.where(valid, num / np.where(valid, energy, 1.0), np.nan)
     # hold the last meaningful value over the gaps (and 0, i.e. eta = 1, before any)
     index = np.where(valid, np.arange(len(t))[:, None], -1)
