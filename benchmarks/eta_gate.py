@@ -33,7 +33,6 @@ from mirrorfdi.systems import sample_scenarios  # noqa: E402
 GATES = (0.0, 1.5e-3, 2e-3, 2.5e-3, 3e-3)  # N m
 RUNS, WHEELS = 16, tuple("1234")
 D = rep.DECISIONS
-WINDOW = {"window": D["eta_window_s"], "smooth": D["eta_smooth_s"]}
 
 
 def tuning_runs(method, system):
@@ -77,9 +76,10 @@ def calibration_runs(method, system):
 
 
 def score(gate, calibration, runs):
+    """The wheel decisions with eta_hat gated at ``gate`` (N m) instead of the shipped gate."""
     stats = np.stack(
         [
-            np.abs(1 - effectiveness(t, u, f, **WINDOW, min_excitation=gate))
+            np.abs(1 - effectiveness(t, u, f, **{**rep.ETA_SETTINGS, "min_excitation": gate}))
             for t, u, f in calibration
         ]
     )
@@ -95,7 +95,7 @@ def score(gate, calibration, runs):
     false_alarms = missed = 0
     delays, errors = [], []
     for t, u, fa_hat, eta in runs:
-        eta_hat = effectiveness(t, u, fa_hat, **WINDOW, min_excitation=gate)
+        eta_hat = effectiveness(t, u, fa_hat, **{**rep.ETA_SETTINGS, "min_excitation": gate})
         events = detect(
             t,
             np.abs(1 - eta_hat),
