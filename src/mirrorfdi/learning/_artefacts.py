@@ -85,17 +85,21 @@ def load_estimators(directory: Path, system) -> tuple[FaultEstimator, FaultEstim
                 f"{net['n_outputs']} outputs; this system needs "
                 f"{system.n_states + system.n_inputs} and {width}."
             )
-        skeleton = FaultEstimator(
-            features=LearnedFeatures(
-                net["n_in"],
-                net["hidden"],
-                net["n_learned"],
-                input_mean=jnp.zeros(net["n_in"]),
-                input_std=jnp.ones(net["n_in"]),
-                key=jax.random.key(0),
-                passthrough=tuple(net.get("passthrough", ())),
-            ),
-            w=jnp.zeros((net["n_features"], net["n_outputs"])),
+        # Only the shapes of the skeleton matter: every array leaf is read from disk. Shapes
+        # spare the random initialisation its compilations (seconds per load).
+        skeleton = eqx.filter_eval_shape(
+            lambda net=net: FaultEstimator(
+                features=LearnedFeatures(
+                    net["n_in"],
+                    net["hidden"],
+                    net["n_learned"],
+                    input_mean=jnp.zeros(net["n_in"]),
+                    input_std=jnp.ones(net["n_in"]),
+                    key=jax.random.key(0),
+                    passthrough=tuple(net.get("passthrough", ())),
+                ),
+                w=jnp.zeros((net["n_features"], net["n_outputs"])),
+            )
         )
         out.append(eqx.tree_deserialise_leaves(directory / FILES[name], skeleton))
     return out[0], out[1], meta
