@@ -203,21 +203,22 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
     np.testing.assert_allclose(again, phi_w, atol=1e-9)
 
 
-def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios():
-    # 32 random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, the
-    # observer settings chosen on other scenarios (seed 7). Measured: actuator-fault RMSE
+@pytest.mark.parametrize("runs", [8, pytest.param(32, marks=pytest.mark.slow)])
+def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios(runs):
+    # Random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, the
+    # observer settings chosen on other scenarios (seed 7). Measured on 32: actuator-fault RMSE
     # 1.022e-3 learned vs 1.028e-3 N m fixed (a tie run by run: learned better on 18 of 32,
     # per-run median ratio 0.99; both feature maps contain the exact basis (u / u_s, b));
     # sensor-fault RMSE 0.105 vs 0.108 mrad (per-run ratio learned / fixed 0.954 +- 0.010,
     # geometric mean +- standard error). So the actuator features are held to "at least as accurate"
     # on the pooled RMSE, and the sensor features, which do little more than the constant
     # feature once the observer's start transient is not learned (docs/learning.md), to
-    # within 5 %.
+    # within 5 %. The 8 runs of the default suite (a draw of its own) tell the same:
+    # 1.0164e-3 vs 1.0181e-3 N m (learned better on 4 of 8), sensor ratio 0.954 +- 0.012.
     import learned_vs_fixed
 
     from mirrorfdi.systems import sample_scenarios
 
-    runs = 32
     scenarios = sample_scenarios(99, runs, 4, 3, sc.HORIZON, sc.fault_distribution())
     fixed = learned_vs_fixed.evaluate(sc.observer(SYSTEM, "md", "fixed"), scenarios, runs)
     learned = learned_vs_fixed.evaluate(sc.observer(SYSTEM, "md", "learned"), scenarios, runs)
