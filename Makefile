@@ -4,6 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= docs/demo
+# The suite runs in this many processes: most tests are one sequential scan or one
+# compilation, which keep a core busy each. TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
 
 .PHONY: venv demo test bench clean
 
@@ -20,7 +23,7 @@ demo: venv
 	$(BIN)/mirrorfdi reproduce --out $(DEMO_OUT)
 
 test: venv
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal
 
 bench: venv
 	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
