@@ -213,8 +213,8 @@ def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios(r
     # geometric mean +- standard error). So the actuator features are held to "at least as accurate"
     # on the pooled RMSE, and the sensor features, which do little more than the constant
     # feature once the observer's start transient is not learned (docs/learning.md), to
-    # within 5 %. The 8 runs of the default suite (a draw of its own) tell the same:
-    # 1.0164e-3 vs 1.0181e-3 N m (learned better on 4 of 8), sensor ratio 0.954 +- 0.012.
+    # within 5 %. The default suite's 8 runs (the first 8 of the 32) tell the same:
+    # 1.0164e-3 vs 1.0181e-3 N m (learned better on 4 of 8), sensor ratio 0.954 +- 0.011.
     import learned_vs_fixed
 
     from mirrorfdi.systems import sample_scenarios
