@@ -78,6 +78,46 @@ def test_sampled_data_hold_is_exact_for_a_linear_plant():
         x = ad @ x + bd @ u
 
 
+def test_a_slower_control_loop_holds_its_command_exactly():
+    # Control every 5th step: u_j = -K x_{5i} for j in [5i, 5i + 5), and over those steps the
+    # plant is the exact hold x_{j+1} = Ad x_j + Bd u_j, as for a loop at every step.
+    a = np.array([[0.0, 1.0], [-2.0, -0.5]])
+    b = np.array([[0.0], [1.0]])
+    k = np.array([[1.5, 0.7]])
+    sys = LinearSystem(a, b, np.eye(2), np.zeros((2, 0)))
+    dt, n, every = 0.01, 500, 5
+    traj = simulate(
+        sys,
+        OutputFeedback(jnp.asarray(k)),
+        FaultScenario.healthy(1, 0),
+        np.array([1.0, -0.5]),
+        dt=dt,
+        n_steps=n,
+        control_every=every,
+        observer=ModelCopy(jnp.array([1.0, -0.5])),
+    )
+    m = scipy.linalg.expm(np.block([[a, b], [np.zeros((1, 3))]]) * dt)
+    ad, bd = m[:2, :2], m[:2, 2:]
+    x = np.array([1.0, -0.5])
+    for i in range(n):
+        if i % every == 0:
+            u = -k @ x
+        # the same RK4 bound as for the loop at every step (2e-8 over 500 steps)
+        np.testing.assert_allclose(traj.u_cmd[i], u, atol=2e-8)
+        np.testing.assert_allclose(traj.x[i], x, atol=2e-8)
+        x = ad @ x + bd @ u
+    held = np.asarray(traj.u_cmd).reshape(-1)[: n // every * every].reshape(-1, every)
+    assert (held == held[:, :1]).all()  # held to the bit
+    # the observer integrates with the same held command: it copies the plant to rounding
+    np.testing.assert_allclose(traj.observer, traj.x, atol=1e-13)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="control_every must be a positive int"):
+            simulate(
+                sys, OutputFeedback(jnp.asarray(k)), FaultScenario.healthy(1, 0),
+                np.array([1.0, -0.5]), dt=dt, n_steps=n, control_every=bad,
+            )  # fmt: skip
+
+
 def test_observer_slot_sees_the_same_held_input(spacecraft_setup):
     sc, system, controller, x0 = spacecraft_setup
     traj = simulate(

@@ -13,7 +13,7 @@ from helpers import ZeroController
 from mirrorfdi import ConfigurationError
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.simulation import simulate
-from mirrorfdi.systems import FaultScenario, validate_system
+from mirrorfdi.systems import FaultScenario, check_model_products, validate_system
 
 INERTIA = np.diag([1.0, 1.0, 0.8])
 
@@ -153,6 +153,114 @@ def test_wheel_momentum_variant_conserves_total_momentum_under_control():
     np.testing.assert_allclose(
         np.asarray(jax.vmap(system.angular_momentum)(traj.x)), momentum, atol=1e-15
     )
+
+
+def _newton_euler(inertia_locked, axes, theta, dtheta, speeds, torque):
+    """(theta_ddot, Omega_dot) of a body with wheels, from the equations written out and solved
+    densely: total momentum I_t w + J_w A Omega with d/dt H = -w x H in the body frame, and
+    each wheel J_w (a_i . w_dot + Omega_i_dot) = -u_i (the torque u_i acts on the body)."""
+    jw = 0.01
+    w = body_rates(theta, dtheta)
+    h = inertia_locked @ w + jw * axes @ speeds
+    lhs = np.block([[inertia_locked, jw * axes], [jw * axes.T, jw * np.eye(4)]])
+    w_dot, speed_dot = np.split(
+        np.linalg.solve(lhs, np.concatenate([-np.cross(w, h), -torque])), [3]
+    )
+    # w = B(theta) theta_dot, so theta_ddot = B^-1 (w_dot - (dB/dt) theta_dot), dB/dt by hand
+    sp, cp, st, ct = np.sin(theta[0]), np.cos(theta[0]), np.sin(theta[1]), np.cos(theta[1])
+    dphi, dth = dtheta[0], dtheta[1]
+    b = np.array([[1, 0, -st], [0, cp, sp * ct], [0, -sp, cp * ct]])
+    b_dot = np.array(
+        [
+            [0, 0, -ct * dth],
+            [0, -sp * dphi, cp * ct * dphi - sp * st * dth],
+            [0, -cp * dphi, -sp * ct * dphi - cp * st * dth],
+        ]
+    )
+    return np.linalg.solve(b, w_dot - b_dot @ dtheta), speed_dot
+
+
+@pytest.mark.parametrize("wheels_in_inertia", [True, False])
+def test_wheel_models_match_newton_euler_solved_densely(wheels_in_inertia):
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        inertia = np.diag([1.0, 1.0, 0.8]) + 0.02 * rng.standard_normal((3, 3))
+        inertia = 0.5 * (inertia + inertia.T)
+        axes = np.asarray(sc.wheel_axes(0.5))
+        plant = sc.Spacecraft(
+            wheel_momentum=True, inertia=inertia, axes=axes, wheels_in_inertia=wheels_in_inertia
+        )
+        model = sc.Spacecraft(
+            measured_wheel_speeds=True,
+            inertia=inertia,
+            axes=axes,
+            wheels_in_inertia=wheels_in_inertia,
+        )
+        validate_system(plant)
+        validate_system(model)
+        locked = inertia if wheels_in_inertia else inertia + 0.01 * axes @ axes.T
+        theta, dtheta = 0.4 * rng.standard_normal(3), 0.2 * rng.standard_normal(3)
+        speeds, torque = 60 * rng.standard_normal(4), 0.1 * rng.standard_normal(4)
+        fa = 0.02 * rng.standard_normal(4)
+        x = np.concatenate([theta, dtheta, speeds])
+        theta_ddot, speed_dot = _newton_euler(locked, axes, theta, dtheta, speeds, torque + fa)
+        dx = np.asarray(plant.dynamics(jnp.asarray(x), jnp.asarray(torque), jnp.asarray(fa)))
+        # the same equations in another order: agreement to rounding of terms of size ~10
+        np.testing.assert_allclose(dx[:3], dtheta, rtol=0, atol=0)
+        np.testing.assert_allclose(dx[3:6], theta_ddot, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(dx[6:], speed_dot, rtol=0, atol=1e-11)
+        # the estimators' model: the same body, the speeds as known inputs after the torques
+        v = jnp.asarray(np.concatenate([torque, speeds]))
+        dxm = np.asarray(model.dynamics(jnp.asarray(x[:6]), v, jnp.asarray(fa)))
+        np.testing.assert_allclose(dxm, dx[:6], rtol=0, atol=1e-13)
+        check_model_products(plant, jnp.asarray(x), jnp.asarray(torque), jnp.asarray(fa))
+        check_model_products(model, jnp.asarray(x[:6]), v, jnp.asarray(fa))
+        # a fault acts on the torque a wheel delivers, never on a measured speed
+        np.testing.assert_array_equal(
+            np.asarray(model.actuator_fault_map(jnp.asarray(x[:6]))),
+            np.asarray(model.g(jnp.asarray(x[:6])))[:, :4],
+        )
+    assert model.input_names[4:] == ("wheel 1 speed", "wheel 2 speed", "wheel 3 speed",
+                                     "wheel 4 speed")  # fmt: skip
+    assert model.actuator_fault_names == ("wheel 1", "wheel 2", "wheel 3", "wheel 4")
+    with pytest.raises(ConfigurationError, match="not both"):
+        sc.Spacecraft(wheel_momentum=True, measured_wheel_speeds=True)
+
+
+@pytest.mark.parametrize("wheels_in_inertia", [True, False])
+def test_spinning_wheels_without_control_conserve_momentum_and_energy(wheels_in_inertia):
+    """No torque at all: the total inertial momentum R (I_t w + J_w A Omega) and the kinetic
+    energy are invariants, and each wheel's inertial spin Omega_i + a_i . w is constant."""
+    system = sc.Spacecraft(wheel_momentum=True, wheels_in_inertia=wheels_in_inertia)
+    theta0, w0 = np.array([0.1, -0.05, 0.2]), np.array([0.03, -0.02, 0.04])
+    speeds0 = np.array([200.0, -150.0, 50.0, 100.0]) * 2 * np.pi / 60  # rpm
+    x0 = np.concatenate([theta0, euler_rates(theta0, w0), speeds0])
+    traj = simulate(
+        system, ZeroController(4), FaultScenario.healthy(4, 3), x0, dt=1e-3, n_steps=20_000,
+        save_every=20,
+    )  # fmt: skip
+    x = np.asarray(traj.x)
+    a = np.asarray(system.axes)
+    locked = np.diag([1.0, 1.0, 0.8]) + (0 if wheels_in_inertia else 0.01 * a @ a.T)
+
+    def momentum(s):
+        h = locked @ body_rates(s[:3], s[3:6]) + 0.01 * a @ s[6:]
+        return Rotation.from_euler("ZYX", s[2::-1]).as_matrix() @ h
+
+    h = np.stack([momentum(s) for s in x])
+    assert np.linalg.norm(h[0]) > 0.3  # the wheels carry most of it: a real test
+    # RK4 at 1 ms keeps both far below rounding over 20 s (relative 1e-12 is a few ulps
+    # times the number of steps that round)
+    assert np.abs(h - h[0]).max() < 1e-12 * np.linalg.norm(h[0])
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(system.angular_momentum)(traj.x)), h, rtol=0, atol=1e-14
+    )
+    energy = np.asarray(jax.vmap(system.kinetic_energy)(traj.x))
+    assert np.abs(energy / energy[0] - 1).max() < 1e-12
+    spin = x[:, 6:] + np.stack([a.T @ body_rates(s[:3], s[3:6]) for s in x])
+    np.testing.assert_allclose(spin, spin[:1].repeat(len(x), 0), rtol=0, atol=1e-11)
+    # the body really turns under the gyroscopic coupling
+    assert np.abs(x[:, 5] - x[0, 5]).max() > 1e-3
 
 
 def test_controller_is_pd_on_measurements_with_allocation_and_saturation():

@@ -50,7 +50,9 @@ def _controller_output_shape(controller, n_outputs: int) -> tuple:
     return shape
 
 
-def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer):
+def _validate(
+    system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer, control_every
+):
     validate_system(system)
     if not isinstance(controller, AbstractController):
         raise TypeError(
@@ -82,6 +84,8 @@ def _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, 
         raise ConfigurationError(
             f"save_every must be a positive int that divides n_steps={n_steps}, got {save_every!r}."
         )
+    if not isinstance(control_every, int) or isinstance(control_every, bool) or control_every < 1:
+        raise ValueError(f"control_every must be a positive int, got {control_every!r}.")
     u_shape = _controller_output_shape(controller, system.n_outputs)
     if tuple(u_shape) != (system.n_inputs,):
         raise shape_error(f"{type(controller).__name__}(t, y)", (system.n_inputs,), u_shape)
@@ -112,6 +116,7 @@ def simulate(
     observer: AbstractObserver | None = None,
     integrator: AbstractIntegrator = RK4(),
     save_every: int = 1,
+    control_every: int = 1,
     blowup: ScalarLike = 1e6,
 ) -> Trajectory:
     r"""Simulate the faulty closed loop with the sampled-data convention.
@@ -119,7 +124,9 @@ def simulate(
     At each sample $t_k = t_0 + k\,dt$, $k = 0, \dots, n$:
 
     1. measure $y_k = h(x_k) + E f_s(t_k) + v_k$ ($v_k$ from ``noise``);
-    2. command $u_k$ = ``controller(t_k, y_k)``;
+    2. command $u_k$ = ``controller(t_k, y_k)`` on every ``control_every``-th sample
+       ($k$ a multiple of it), else hold $u_k = u_{k-1}$: a control loop slower than the
+       integration step, with a zero-order hold;
     3. form $f_{a,k} = (\eta(t_k) - 1)\,u_k + b(t_k)$, so the actuators deliver
        $\eta(t_k) u_k + b(t_k)$;
     4. hold $u_k$, $f_{a,k}$ and the process disturbance $d_k$ over $[t_k, t_k + dt)$ and
@@ -137,13 +144,27 @@ def simulate(
     - ``dt``: step (s). Numeric values (``dt``, ``t0``, ``blowup``, gains, fault sizes) are
       traced, so changing them does not recompile; ``n_steps`` and ``save_every`` are static.
     - ``key``: PRNG key, required with ``noise``; split once per step.
+    - ``control_every``: the control period in steps (static), e.g. 10 for a 100 Hz loop
+      at ``dt`` = 1 ms. The plant, the observer and the record see the held command.
 
     **Raises** `ShapeError` on wrong shapes, before any work is done.
     """
     require_x64("mirrorfdi.simulation.simulate")
     x0 = jnp.asarray(x0, dtype=float)
     dt = jnp.asarray(dt, dtype=float)
-    _validate(system, controller, scenario, x0, dt, n_steps, save_every, noise, key, observer)
+    _validate(
+        system,
+        controller,
+        scenario,
+        x0,
+        dt,
+        n_steps,
+        save_every,
+        noise,
+        key,
+        observer,
+        control_every,
+    )
     if key is None:
         key = jax.random.key(0)  # unused without noise, but keeps one program shape
     return _simulate(
@@ -160,6 +181,7 @@ def simulate(
         jnp.asarray(blowup, dtype=float),
         n_steps,
         save_every,
+        control_every,
     )
 
 
@@ -178,6 +200,7 @@ def _simulate(
     blowup,
     n_steps,
     save_every,
+    control_every=1,
 ):
     global _TRACE_COUNT
     _TRACE_COUNT += 1
@@ -186,7 +209,7 @@ def _simulate(
     n, p = system.n_states, system.n_outputs
 
     def sample_and_step(carry):
-        x, obs, k, diverged, key = carry
+        x, obs, k, diverged, key, u_held = carry
         if noise is not None:
             key, k_meas, k_proc = jax.random.split(key, 3)
         t = t0 + k * dt
@@ -194,6 +217,8 @@ def _simulate(
         if noise is not None:
             y = y + noise.measurement_std * jax.random.normal(k_meas, y.shape, y.dtype)
         u = controller(t, y)
+        if control_every > 1:  # static: a loop that commands every step computes as before
+            u = jnp.where(k % control_every == 0, u, u_held)
         fa = system.actuator_fault_signal(u, scenario.eta(t), scenario.bias(t))
         d = None
         if noise is not None:
@@ -205,7 +230,7 @@ def _simulate(
         # One concatenated record per step: on CPU every recorded array costs a separate
         # update per step, and the fault signals are cheaper to recompute afterwards.
         record = (jnp.concatenate([x, y, u]), obs)
-        return (x_next, obs_next, k + 1, diverged, key), record
+        return (x_next, obs_next, k + 1, diverged, key, u), record
 
     def chunk(carry, _):
         carry, record = sample_and_step(carry)
@@ -213,7 +238,8 @@ def _simulate(
         return carry, record
 
     diverged0 = jnp.where(jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.abs(x0) <= blowup), -1, 0)
-    carry0 = (x0, obs0, jnp.asarray(0), diverged0, key)
+    u0 = jnp.zeros(system.n_inputs, dtype=x0.dtype)  # replaced at k = 0, which always commands
+    carry0 = (x0, obs0, jnp.asarray(0), diverged0, key, u0)
     n_records = n_steps // save_every
     carry, records = lax.scan(chunk, carry0, None, length=n_records)
     diverged = carry[3]

@@ -1,14 +1,11 @@
 r"""Spacecraft attitude control with four reaction wheels in a pyramid (the paper's case study).
 
-State $x = (\theta, \dot\theta)$ with $\theta$ = (roll, pitch, yaw), 3-2-1 Euler angles (rad);
-body rates $\omega = B(\theta)\dot\theta$. Rigid body
-$I\dot\omega = -\omega \times (I\omega + J_w A\Omega) + A u$, with $I = \mathrm{diag}(1, 1, 0.8)$
+The model (`Spacecraft`, in ``_model``): attitude $\theta$ (3-2-1 Euler angles, rad) and its
+rates, $I\dot\omega = -\omega \times I\omega + A u$ with $I = \mathrm{diag}(1, 1, 0.8)$
 kg m$^2$, $A$ (3 x 4) the wheel axes and $u_i$ the torque (N m) wheel $i$ delivers to the
-body along $+a_i$. In the default model the wheel momentum is neglected ($\Omega$ absent, n = 6).
-With ``wheel_momentum=True`` the state gains the wheels' axial rates $\Omega$ (rad/s, n = 10,
-wheel momentum $J_w \Omega_i$ along $a_i$, $J_w = 0.01$ kg m$^2$) with
-$\dot\Omega = -u / J_w$: the wheels take the reaction torque, so the total angular momentum
-is conserved whatever the wheels do.
+body along $+a_i$; with ``wheel_momentum=True`` the plant of a real spacecraft, whose wheels
+spin with speeds $\Omega$ (states, n = 10); with ``measured_wheel_speeds=True`` the
+estimators' model for telemetry that carries the tachometers' $\Omega$ (known inputs).
 
 Faults: loss of effectiveness and torque bias on each wheel ($G_f = g$, $f_a = (\eta-1)u + b$),
 additive sensor faults on the roll, pitch and yaw attitude measurements. Measurements: attitude
@@ -29,22 +26,19 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..._core.errors import ConfigurationError
-from ..._core.numerics import matmul, matvec
+from ..._core.numerics import matvec
 from ..._core.types import Input, Output, Scalar, ScalarLike, State
 from ...simulation import AbstractController, Noise
-from ...systems import (
-    AbstractControlAffineSystem,
-    FaultScenario,
-    ScenarioDistribution,
-    loss_of_effectiveness,
-    sinusoid,
-)
+from ...systems import FaultScenario, ScenarioDistribution, loss_of_effectiveness, sinusoid
+from ._model import AZIMUTHS_DEG as AZIMUTHS_DEG
+from ._model import DEFAULT_ELEVATION as DEFAULT_ELEVATION
+from ._model import INERTIA_DIAG as INERTIA_DIAG
+from ._model import WHEEL_INERTIA as WHEEL_INERTIA
+from ._model import Spacecraft as Spacecraft
+from ._model import euler_rate_matrix as euler_rate_matrix
+from ._model import rotation_matrix as rotation_matrix
+from ._model import wheel_axes as wheel_axes
 
-#: Pyramid default: elevation arcsin(1/sqrt 3) (35.26 deg) gives isotropic torque authority.
-DEFAULT_ELEVATION = math.asin(1.0 / math.sqrt(3.0))
-AZIMUTHS_DEG = (45.0, 135.0, 225.0, 315.0)
-INERTIA_DIAG = (1.0, 1.0, 0.8)  # kg m^2
-WHEEL_INERTIA = 0.01  # kg m^2
 MAX_WHEEL_TORQUE = 0.14  # N m
 KP = (22.5, 18.0, 15.0)
 KD = (12.0, 9.0, 7.5)
@@ -98,202 +92,6 @@ LAWS = ("md", "gd")
 FEATURES = ("learned", "fixed")
 #: The trained estimators shipped with the package (`mirrorfdi train spacecraft` rewrites them).
 TRAINED_DIR = Path(__file__).resolve().parent / "trained"
-
-
-def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
-    """Unit wheel axes $a_i = (\\cos b \\cos az_i, \\cos b \\sin az_i, \\sin b)$ as columns."""
-    az = jnp.deg2rad(jnp.asarray(AZIMUTHS_DEG, dtype=float))
-    b = jnp.asarray(elevation, dtype=float)
-    return jnp.stack([jnp.cos(b) * jnp.cos(az), jnp.cos(b) * jnp.sin(az), jnp.sin(b) * jnp.ones(4)])
-
-
-def euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
-    r"""$B(\theta)$ with $\omega = B(\theta)\dot\theta$ for 3-2-1 angles (roll, pitch, yaw)."""
-    phi, th = theta[0], theta[1]
-    sp, cp, st, ct = jnp.sin(phi), jnp.cos(phi), jnp.sin(th), jnp.cos(th)
-    zero, one = jnp.zeros_like(phi), jnp.ones_like(phi)
-    return jnp.array([[one, zero, -st], [zero, cp, sp * ct], [zero, -sp, cp * ct]])
-
-
-def _inverse_kinematics(sp, cp, st, ct, v):
-    """$B(\\theta)^{-1} v$ on components, from the sines and cosines of roll and pitch
-    (singular at pitch $\\pm 90$ deg, like the angles); the one form of the inverse kinematics."""
-    tt, sec = st / ct, 1.0 / ct
-    return (
-        v[0] + sp * tt * v[1] + cp * tt * v[2],
-        cp * v[1] - sp * v[2],
-        sp * sec * v[1] + cp * sec * v[2],
-    )
-
-
-def _mv(m, v):
-    """``m @ v`` for a small array ``m`` and a tuple of scalar components ``v``."""
-    return tuple(sum(m[i, j] * v[j] for j in range(len(v))) for i in range(m.shape[0]))
-
-
-def _cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def rotation_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
-    r"""Body-to-inertial rotation $R = R_z(\psi) R_y(\vartheta) R_x(\varphi)$ (3-2-1)."""
-    phi, th, psi = theta[0], theta[1], theta[2]
-    c, s = jnp.cos, jnp.sin
-    rx = jnp.array([[1.0, 0.0, 0.0], [0.0, c(phi), -s(phi)], [0.0, s(phi), c(phi)]])
-    ry = jnp.array([[c(th), 0.0, s(th)], [0.0, 1.0, 0.0], [-s(th), 0.0, c(th)]])
-    rz = jnp.array([[c(psi), -s(psi), 0.0], [s(psi), c(psi), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ ry @ rx
-
-
-class Spacecraft(AbstractControlAffineSystem):
-    """The rigid spacecraft of the module docstring. Parameters are arrays (no recompiles).
-
-    ``inertia_inv`` is derived from ``inertia`` when the model is built: for another inertia
-    (model mismatch, say) build a new `Spacecraft(inertia=...)` rather than replacing the
-    field with `eqx.tree_at`.
-    """
-
-    inertia: Float[Array, "3 3"]
-    inertia_inv: Float[Array, "3 3"]
-    axes: Float[Array, "3 4"]
-    wheel_inertia: Scalar
-    wheel_momentum: bool = eqx.field(static=True)
-    n_outputs: int = eqx.field(static=True)
-
-    def __init__(
-        self,
-        *,
-        elevation: ScalarLike = DEFAULT_ELEVATION,
-        inertia: Float[Array, "3 3"] | None = None,
-        outputs: int = 6,
-        wheel_momentum: bool = False,
-        wheel_inertia: ScalarLike = WHEEL_INERTIA,
-        axes: Float[Array, "3 4"] | None = None,
-    ):
-        """``outputs``: 6 (attitude and rates) or 3 (attitude only). ``axes`` overrides the
-        pyramid given by ``elevation`` (e.g. to model misaligned wheels)."""
-        if outputs not in (3, 6):
-            raise ConfigurationError(f"outputs must be 6 (attitude and rates) or 3, got {outputs}.")
-        self.inertia = (
-            jnp.diag(jnp.asarray(INERTIA_DIAG))
-            if inertia is None
-            else jnp.asarray(inertia, dtype=float)
-        )
-        # Inverted once here: small LAPACK solves inside the integrator cost more than the
-        # rest of the step.
-        self.inertia_inv = jnp.linalg.inv(self.inertia)
-        self.axes = wheel_axes(elevation) if axes is None else jnp.asarray(axes, dtype=float)
-        self.wheel_inertia = jnp.asarray(wheel_inertia, dtype=float)
-        self.wheel_momentum = bool(wheel_momentum)
-        self.n_outputs = outputs
-
-    def __check_init__(self):
-        if self.inertia.shape != (3, 3) or self.axes.shape != (3, 4):
-            raise ConfigurationError(
-                f"inertia must be (3, 3) and axes (3, 4), got {self.inertia.shape} and "
-                f"{self.axes.shape}."
-            )
-
-    # --- dimensions and names -------------------------------------------------------------
-    @property
-    def n_states(self) -> int:
-        return 10 if self.wheel_momentum else 6
-
-    n_inputs = 4
-    actuator_fault_inputs = (0, 1, 2, 3)
-    n_sensor_faults = 3
-    input_names = ("wheel 1", "wheel 2", "wheel 3", "wheel 4")
-    sensor_fault_names = ("roll", "pitch", "yaw")
-
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        names = ("roll", "pitch", "yaw", "roll rate", "pitch rate", "yaw rate")
-        return (
-            names + tuple(f"wheel {i} speed" for i in range(1, 5)) if self.wheel_momentum else names
-        )
-
-    @property
-    def output_names(self) -> tuple[str, ...]:
-        return self.state_names[: self.n_outputs]
-
-    # --- the model ------------------------------------------------------------------------
-    def body_rates(self, x: State) -> Float[Array, " 3"]:
-        """$\\omega = B(\\theta)\\dot\\theta$ (rad/s)."""
-        return matvec(euler_rate_matrix(x[:3]), x[3:6])
-
-    def angular_momentum(self, x: State) -> Float[Array, " 3"]:
-        """Total angular momentum in the inertial frame, $R(\\theta)(I\\omega + J_w A\\Omega)$."""
-        return rotation_matrix(x[:3]) @ self._body_momentum(x)
-
-    def kinetic_energy(self, x: State) -> Scalar:
-        """Rotational kinetic energy of the body (J), wheels' spin energy included if modelled."""
-        w = self.body_rates(x)
-        energy = 0.5 * w @ self.inertia @ w
-        if self.wheel_momentum:
-            energy = energy + 0.5 * self.wheel_inertia * jnp.sum(x[6:10] ** 2)
-        return energy
-
-    def _body_momentum(self, x: State) -> Float[Array, " 3"]:
-        h = matvec(self.inertia, self.body_rates(x))
-        return h + self.wheel_inertia * matvec(self.axes, x[6:10]) if self.wheel_momentum else h
-
-    # The vector field is written on scalar components on purpose: every intermediate is
-    # then a scalar per run (one contiguous array under `vmap`), where small per-run
-    # matrices cost XLA on CPU 3x more time (measured). `euler_rate_matrix` and the tests
-    # keep the matrix form as the reference.
-    def f(self, x: State) -> State:
-        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
-        dphi, dth, dpsi = x[3], x[4], x[5]
-        # omega = B(theta) theta_dot, and (d/dt B(theta)) theta_dot
-        w = (dphi - st * dpsi, cp * dth + sp * ct * dpsi, -sp * dth + cp * ct * dpsi)
-        b_dot = (
-            -ct * dth * dpsi,
-            -sp * dphi * dth + (cp * ct * dphi - sp * st * dth) * dpsi,
-            -cp * dphi * dth - (sp * ct * dphi + cp * st * dth) * dpsi,
-        )
-        h = _mv(self.inertia, w)
-        if self.wheel_momentum:
-            hw = _mv(self.axes, tuple(x[6:10]))
-            h = tuple(h[i] + self.wheel_inertia * hw[i] for i in range(3))
-        w_dot = _mv(self.inertia_inv, tuple(-c for c in _cross(w, h)))
-        v = tuple(w_dot[i] - b_dot[i] for i in range(3))
-        parts = [x[3:6], jnp.stack(_inverse_kinematics(sp, cp, st, ct, v))]
-        if self.wheel_momentum:
-            parts.append(jnp.zeros(4, dtype=x.dtype))
-        return jnp.concatenate(parts)
-
-    def g(self, x: State) -> Float[Array, "n_states 4"]:
-        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
-        per_torque = matmul(self.inertia_inv, self.axes)  # body acceleration per wheel torque
-        columns = [
-            jnp.stack(_inverse_kinematics(sp, cp, st, ct, tuple(per_torque[:, k])))
-            for k in range(4)
-        ]
-        rows = [jnp.zeros((3, 4), dtype=x.dtype), jnp.stack(columns, axis=1)]
-        if self.wheel_momentum:
-            rows.append(-jnp.eye(4, dtype=x.dtype) / self.wheel_inertia)
-        return jnp.concatenate(rows)
-
-    def input_field(self, x: State, u: Input) -> State:
-        # g(x) u = (0, B^-1 I^-1 A u, -u / J_w) without forming g(x).
-        sp, cp, st, ct = jnp.sin(x[0]), jnp.cos(x[0]), jnp.sin(x[1]), jnp.cos(x[1])
-        accel = _mv(self.inertia_inv, _mv(self.axes, tuple(u[k] for k in range(4))))
-        parts = [jnp.zeros(3, dtype=x.dtype), jnp.stack(_inverse_kinematics(sp, cp, st, ct, accel))]
-        if self.wheel_momentum:
-            parts.append(-u / self.wheel_inertia)
-        return jnp.concatenate(parts)
-
-    def actuator_fault_field(self, x: State, fa: Input) -> State:
-        return self.input_field(x, fa)  # Gf = g
-
-    def h(self, x: State) -> Output:
-        return x[: self.n_outputs]
-
-    def actuator_fault_map(self, x: State) -> Float[Array, "n_states 4"]:
-        return self.g(x)
-
-    def sensor_fault_matrix(self) -> Float[Array, "n_outputs 3"]:
-        return jnp.eye(self.n_outputs, 3)
 
 
 class SinusoidalReference(eqx.Module):

@@ -63,8 +63,13 @@ def mismatched_plant(key, mismatch: bool):
     v = v / jnp.linalg.norm(v, axis=0, keepdims=True)
     tilt = jax.random.uniform(k_angle, (4,), minval=0.0, maxval=math.radians(1.0))
     tilted = jnp.cos(tilt)[None, :] * axes + jnp.sin(tilt)[None, :] * v
+    # the drawn inertia is the body's without the wheels' spin inertia (wheels_in_inertia
+    # False), the convention of the campaigns run before the wheel model was made exact
     plant = Spacecraft(
-        inertia=jnp.diag(jnp.asarray(INERTIA_DIAG) * scale), axes=tilted, wheel_momentum=True
+        inertia=jnp.diag(jnp.asarray(INERTIA_DIAG) * scale),
+        axes=tilted,
+        wheel_momentum=True,
+        wheels_in_inertia=False,
     )
     return plant, {
         "inertia_scale": np.asarray(scale).tolist(),
