@@ -133,7 +133,17 @@ def test_diagnose_refuses_degrees_short_files_and_a_file_as_output_before_any_wo
     for args, message in (
         ([str(degrees), "--out", str(tmp_path / "o")], "beyond pi rad; the angles must be in rad"),
         ([str(_write(tmp_path, "short.csv", {k: v[:300] for k, v in columns.items()})),
-          "--out", str(tmp_path / "o")], "spans 2.99 s; alarms are armed after 5 s"),
+          "--out", str(tmp_path / "o")], "is too short: its 300 rows span 2.99 s, and "
+         "alarms are armed only after the first 5 s"),
+        ([str(_write(tmp_path, "two.csv", {k: v[:2] for k, v in columns.items()})),
+          "--out", str(tmp_path / "o")], "is too short: its 2 rows span 0.01 s"),
+        ([str(_write(tmp_path, "one.csv", {k: v[:1] for k, v in columns.items()})),
+          "--out", str(tmp_path / "o")], "has one data row: at least two are needed"),
+        ([str(_write(tmp_path, "none.csv", {k: v[:0] for k, v in columns.items()})),
+          "--out", str(tmp_path / "o")], "has no data rows (a header with the columns"),
+        ([str(_write(tmp_path, "fifth.csv", dict(columns, u_wheel_5=columns["u_wheel_1"]))),
+          "--out", str(tmp_path / "o")], "has the column 'u_wheel_5', an input the model "
+         "does not have (its inputs: u_wheel_1, u_wheel_2, u_wheel_3, u_wheel_4)"),
         ([str(folder / "b.csv"), "--out", str(folder / "b.npz")], "exists and is not a folder"),
         ([str(folder / "b.csv"), "--out", str(tmp_path / "o"), "--calibration-runs", "0"],
          "'--calibration-runs': Input should be greater than or equal to 1"),

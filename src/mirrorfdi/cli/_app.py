@@ -62,6 +62,19 @@ class ScenarioName(enum.StrEnum):
     B = "B"
 
 
+def _steps_of(rate: float | None, dt: float, what: str) -> int | None:
+    """The period of ``rate`` (Hz) in steps of ``dt``, refused unless a whole number."""
+    if rate is None:
+        return None
+    steps = round(1.0 / (rate * dt))
+    if steps < 1 or abs(steps * dt * rate - 1.0) > 1e-9:
+        raise typer.BadParameter(
+            f"{what} {rate:g} Hz is not a whole number of steps dt = {dt:g} s (its period is "
+            f"{1 / rate:g} s)."
+        )
+    return steps
+
+
 @app.command()
 def simulate(
     system: SystemName = typer.Argument(..., help="Case study to simulate."),
@@ -74,17 +87,56 @@ def simulate(
     noise: float = typer.Option(
         0.0, min=0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
     ),
+    attitude_noise: float | None = typer.Option(
+        None, min=0.0, help="Noise std on the attitude (rad), instead of --noise."
+    ),
+    rate_noise: float | None = typer.Option(
+        None, min=0.0, help="Noise std on the rates (rad/s), instead of --noise."
+    ),
     seed: int = typer.Option(0, help="Seed of the measurement noise."),
     elevation_deg: float = typer.Option(35.26439, help="Wheel pyramid elevation (deg)."),
     wheel_momentum: bool = typer.Option(False, help="Model the wheels' angular momentum."),
+    wheel_speed0: tuple[float, float, float, float] | None = typer.Option(
+        None,
+        help="Initial wheel speeds W1 W2 W3 W4 (rpm, relative to the body; needs "
+        "--wheel-momentum; default at rest).",
+    ),
+    control_rate: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="Rate of the control loop (Hz), zero-order hold between updates (default: every "
+        "step dt).",
+    ),
+    attitude_offset: tuple[float, float, float] | None = typer.Option(
+        None, help="Initial attitude offset R P Y from the reference (rad)."
+    ),
+    telemetry_rate: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="Also write telemetry.csv (the diagnose columns) and truth.npz at this rate (Hz).",
+    ),
 ) -> None:
-    """Simulate a fault scenario in closed loop; write trajectory.npz and trajectory.png."""
+    """Simulate a fault scenario in closed loop; write trajectory.npz and trajectory.png (and,
+    with --telemetry-rate, telemetry.csv and truth.npz)."""
     import math
+
+    import jax.numpy as jnp
 
     from .. import casestudies
     from ..plots import trajectory_plot
 
     study = casestudies.get(system.value)
+    if wheel_speed0 is not None and not wheel_momentum:
+        raise typer.BadParameter(
+            "--wheel-speed0 needs --wheel-momentum: the plant without wheel momentum has no "
+            "wheel speeds."
+        )
+    telemetry_every = _steps_of(telemetry_rate, dt, "--telemetry-rate")
+    _steps_of(control_rate, dt, "--control-rate")
+    if telemetry_every is not None and round(horizon / dt) % telemetry_every:
+        raise typer.BadParameter(
+            f"--telemetry-rate {telemetry_rate:g} Hz does not divide the horizon {horizon:g} s."
+        )
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with console.status(
@@ -99,11 +151,30 @@ def simulate(
             seed=seed,
             elevation=math.radians(elevation_deg),
             wheel_momentum=wheel_momentum,
+            attitude_noise=attitude_noise,
+            rate_noise=rate_noise,
+            control_rate=control_rate,
+            attitude_offset=None if attitude_offset is None else jnp.asarray(attitude_offset),
+            wheel_speed0=None
+            if wheel_speed0 is None
+            else jnp.asarray(wheel_speed0) * 2 * math.pi / 60,
         )
     wall = time.perf_counter() - start
     traj = run.trajectory
     arrays = traj.arrays()
-    np.savez_compressed(out / "trajectory.npz", **arrays, reference=run.reference)
+    extra = {}
+    if wheel_momentum:  # the tachometers' readings, as telemetry carries them
+        extra["wheel_speed"] = arrays["x"][:, 6:10]
+    np.savez_compressed(out / "trajectory.npz", **arrays, **extra, reference=run.reference)
+    written = ["trajectory.npz", "trajectory.png", "trajectory.json"]
+    if telemetry_every is not None:
+        import pyarrow as pa
+        import pyarrow.csv
+
+        columns, truth = study.operator_telemetry(run.system, traj, telemetry_every)
+        pyarrow.csv.write_csv(pa.table(columns), out / "telemetry.csv")
+        np.savez_compressed(out / "truth.npz", **truth)
+        written += ["telemetry.csv", "truth.npz"]
     with console.status("Drawing trajectory.png"):
         fig = trajectory_plot(
             traj,
@@ -124,9 +195,15 @@ def simulate(
         "dt_s": dt,
         "n_samples": int(arrays["t"].size),
         "noise_std": noise,
+        "attitude_noise_std": noise if attitude_noise is None else attitude_noise,
+        "rate_noise_std": noise if rate_noise is None else rate_noise,
         "seed": seed,
         "elevation_deg": elevation_deg,
         "wheel_momentum": wheel_momentum,
+        "wheel_speed0_rpm": None if wheel_speed0 is None else list(wheel_speed0),
+        "control_rate_hz": control_rate if control_rate is not None else 1.0 / dt,
+        "attitude_offset_rad": None if attitude_offset is None else list(attitude_offset),
+        "telemetry_rate_hz": telemetry_rate,
         "max_abs_tracking_error": dict(
             zip([run.system.state_names[i] for i in run.tracked], np.abs(error).max(0).tolist())
         ),
@@ -137,7 +214,7 @@ def simulate(
     (out / "trajectory.json").write_text(json.dumps(summary, indent=2) + "\n")
     worst = max(summary["max_abs_tracking_error"].values())
     console.print(
-        f"[green]wrote[/] {out / 'trajectory.npz'}, trajectory.png, trajectory.json "
+        f"[green]wrote[/] {out / written[0]}, {', '.join(written[1:])} "
         f"({arrays['t'].size} samples, {wall:.1f} s wall; "
         f"max tracking error {worst * run.scale:.3g} {run.unit})"
     )
@@ -589,7 +666,9 @@ class Method(enum.StrEnum):
 
 @app.command()
 def diagnose(
-    file: Path = typer.Argument(..., help="Telemetry: .npz (t, y, u_cmd), .csv or .parquet."),
+    file: Path = typer.Argument(
+        ..., help="Telemetry: .npz (t, y, u_cmd[, wheel_speed]), .csv or .parquet."
+    ),
     system: SystemName = typer.Option(SystemName.spacecraft, help="Model of the telemetry."),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder: report.md, diagnosis.json, figures."
@@ -599,18 +678,34 @@ def diagnose(
         None, help="Take the thresholds from a `mirrorfdi reproduce` metrics.json."
     ),
     calibration_runs: int = typer.Option(
-        3,
+        6,
         min=1,
-        help="Otherwise calibrate on this many fault-free simulated runs at the file's rate.",
+        help="Otherwise calibrate on this many fault-free simulated runs that match the file.",
     ),
-    noise: float = typer.Option(
-        1e-4, min=0.0, help="Measurement-noise std (rad, rad/s) of the calibration runs."
+    noise: float | None = typer.Option(
+        None,
+        min=0.0,
+        help="Measurement-noise std (rad, rad/s) of the calibration runs (default: estimated "
+        "from the file).",
+    ),
+    control_rate: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="The control loop's rate (Hz) (default: read off the file's held commands).",
+    ),
+    truth: Path | None = typer.Option(
+        None, help="A truth.npz of `mirrorfdi simulate` on the file's samples, to score against."
+    ),
+    calibration_cache: Path | None = typer.Option(
+        None,
+        callback=_output_folder,
+        help="Folder where calibrations are kept and reused by files that match the same way.",
     ),
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
     ),
 ) -> None:
-    """Diagnose recorded telemetry: observer, calibrated decisions, events and a report."""
+    """Diagnose recorded telemetry: estimator, calibrated decisions, events and a report."""
     from .. import casestudies
 
     study = casestudies.get(system.value)
@@ -622,6 +717,9 @@ def diagnose(
             thresholds=thresholds,
             calibration_runs=calibration_runs,
             noise_std=noise,
+            control_rate=control_rate,
+            truth=truth,
+            calibration_cache=calibration_cache,
             trained=trained,
             progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
         )
@@ -629,6 +727,11 @@ def diagnose(
         cleared = "still on" if e["cleared_at"] is None else f"cleared {e['cleared_at']:.2f} s"
         console.print(
             f"{e['channel']:>8}: detected {e['detected_at']:.2f} s, {cleared}, size {e['size']:.3g}"
+        )
+    if not result["model"]["wheel_speeds"]:
+        console.print(
+            "[yellow]no wheel speeds in the file:[/] the wheels' momentum is not modelled "
+            "(see report.md)"
         )
     isolated = ", ".join(result["isolated"]) or "none"
     console.print(

@@ -8,6 +8,7 @@ from ._contraction import design_observer_gain as design_observer_gain
 from ._features import AbstractFeatures as AbstractFeatures
 from ._features import Constant as Constant
 from ._features import InputAndBias as InputAndBias
+from ._features import OnInputs as OnInputs
 from ._features import Rescaled as Rescaled
 from ._kalman import AugmentedEKF as AugmentedEKF
 from ._kalman import AugmentedUKF as AugmentedUKF
@@ -23,4 +24,5 @@ from ._runs import from_trajectory as from_trajectory
 from ._runs import observe_telemetry as observe_telemetry
 from ._telemetry import Telemetry as Telemetry
 from ._telemetry import read_telemetry as read_telemetry
+from ._telemetry import signal_columns as signal_columns
 from ._telemetry import telemetry_columns as telemetry_columns

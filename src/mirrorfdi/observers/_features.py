@@ -78,3 +78,33 @@ class Rescaled(AbstractFeatures):
 
     def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
         return self.scale * self.features(x_hat, u)
+
+
+class OnInputs(AbstractFeatures):
+    r"""$\phi'(\hat x, u) = \phi(\hat x, u_I)$: another map's features of some inputs only.
+
+    For a model whose inputs include known signals besides the commands (the case study's
+    measured wheel speeds after the wheel torques), ``features`` built for the commands
+    alone serve unchanged: ``inputs`` (static) are the indices $I$ of the inputs it sees.
+    """
+
+    features: AbstractFeatures
+    inputs: tuple[int, ...] = eqx.field(static=True)
+
+    def __init__(self, features: AbstractFeatures, inputs):
+        self.features = features
+        self.inputs = tuple(int(i) for i in inputs)
+        if not self.inputs or min(self.inputs) < 0 or len(set(self.inputs)) != len(self.inputs):
+            raise ConfigurationError(
+                f"inputs must be distinct input indices, at least one, got {self.inputs}."
+            )
+
+    @property
+    def n_features(self) -> int:
+        return self.features.n_features
+
+    def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
+        first = self.inputs[0]
+        if self.inputs == tuple(range(first, first + len(self.inputs))):
+            return self.features(x_hat, u[first : first + len(self.inputs)])  # no gather
+        return self.features(x_hat, u[jnp.asarray(self.inputs)])

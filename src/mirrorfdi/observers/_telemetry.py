@@ -9,7 +9,12 @@ Three formats, one set of names (those of the system, spaces as underscores):
   after ``system.output_names`` and one per input named ``u_`` + ``system.input_names``.
   For the spacecraft: ``t`` (s), ``roll``, ``pitch``, ``yaw`` (rad), ``roll_rate``,
   ``pitch_rate``, ``yaw_rate`` (rad/s), ``u_wheel_1`` .. ``u_wheel_4`` (commanded torque,
-  N m). Other columns are ignored.
+  N m). A column ``u_...`` that is not one of the model's inputs is refused (an input the
+  model does not have cannot be accounted for); other columns are ignored.
+
+Optional signals besides the model's outputs and inputs (``signals``: name to width, e.g.
+the spacecraft's ``{"wheel_speed": 4}``) are an array ``name`` (N, width) in an ``.npz`` and
+the columns ``name_1`` .. ``name_width`` in a table: all of them or none.
 
 Empty cells / NaN mark missing samples; gaps longer than ``max_gap`` seconds cannot be
 bridged by holding the last sample and are refused, as are non-increasing timestamps and
@@ -17,7 +22,9 @@ an irregular sample rate.
 """
 
 import dataclasses
+import re
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +44,16 @@ def telemetry_columns(system: AbstractControlAffineSystem) -> tuple[list[str], l
     return outputs, inputs
 
 
+def signal_columns(name: str, width: int) -> list[str]:
+    """The table columns of an optional signal: ``name_1`` .. ``name_width``."""
+    return [f"{name}_{i}" for i in range(1, width + 1)]
+
+
 @dataclasses.dataclass(frozen=True)
 class Telemetry:
     """Telemetry at a fixed rate: ``t`` (N,), ``y`` (N, p), ``u`` (N, m); ``input_kind`` is
-    ``"u_cmd"`` or ``"u_applied"``; ``truth`` holds x, eta, fa, fs when the file has them."""
+    ``"u_cmd"`` or ``"u_applied"``; ``truth`` holds x, eta, fa, fs when the file has them;
+    ``signals`` the optional signals the file has, each (N, width)."""
 
     t: np.ndarray
     y: np.ndarray
@@ -48,6 +61,7 @@ class Telemetry:
     input_kind: str
     truth: dict | None
     path: Path
+    signals: dict = dataclasses.field(default_factory=dict)
 
     @property
     def sample_step(self) -> float:
@@ -55,10 +69,13 @@ class Telemetry:
 
     @property
     def missing(self) -> np.ndarray:
-        return ~(np.isfinite(self.y).all(1) & np.isfinite(self.u).all(1))
+        complete = np.isfinite(self.y).all(1) & np.isfinite(self.u).all(1)
+        for a in self.signals.values():
+            complete &= np.isfinite(a).all(1)
+        return ~complete
 
 
-def _read_npz(path, system):
+def _read_npz(path, system, signals):
     # the file handle is ours, so that a file NumPy cannot parse is still closed
     with open(path, "rb") as handle:
         try:
@@ -77,7 +94,7 @@ def _read_npz(path, system):
                     f"holds {sorted(keys)}."
                 )
             kind = "u_cmd" if "u_cmd" in keys else "u_applied"
-            used = ["y", kind]
+            used = ["y", kind] + [k for k in signals if k in keys]
             used += ["x", "eta", "fa", "fs"] if {"x", "eta", "fa", "fs"} <= keys else []
 
             def numeric(key):  # only the arrays used are converted; others may be anything
@@ -98,10 +115,35 @@ def _read_npz(path, system):
                 f"telemetry {path}: the truth arrays {bad} do not have one row per sample of t "
                 f"({arrays['t'].shape[0]})."
             )
-    return arrays["t"], arrays["y"], arrays[kind], kind, truth
+    found = {k: arrays[k] for k in signals if k in arrays}
+    for name, a in found.items():
+        if a.shape != (arrays["t"].shape[0], signals[name]):
+            raise ShapeError(
+                f"telemetry {path}: {name} must have shape (N, {signals[name]}) with N = "
+                f"{arrays['t'].shape[0]} samples of t, got {a.shape}."
+            )
+    return arrays["t"], arrays["y"], arrays[kind], kind, truth, found
 
 
-def _read_table(path, system):
+def _refuse_unknown_columns(path, names, inputs, signals):
+    """Columns that look like an input or a signal the model does not have."""
+    for c in names:
+        if c.startswith("u_") and c not in inputs:
+            raise ValueError(
+                f"telemetry {path} has the column {c!r}, an input the model does not have "
+                f"(its inputs: {', '.join(inputs)}): what that input does cannot be accounted "
+                "for, so the file is refused. Remove the column if it is not an input."
+            )
+        for name, width in signals.items():
+            match = re.fullmatch(re.escape(name) + r"_(\d+)", c)
+            if match and not 1 <= int(match.group(1)) <= width:
+                raise ValueError(
+                    f"telemetry {path} has the column {c!r}, but the model has {width} of "
+                    f"them: {', '.join(signal_columns(name, width))}."
+                )
+
+
+def _read_table(path, system, signals):
     import pyarrow.csv
     import pyarrow.parquet
 
@@ -117,6 +159,12 @@ def _read_table(path, system):
     twice = sorted({c for c in names if names.count(c) > 1})
     if twice:
         raise ValueError(f"telemetry {path}: the columns {twice} appear more than once.")
+    if table.num_rows == 0:
+        raise ValueError(
+            f"telemetry {path} has no data rows (a header with the columns {names} and "
+            "nothing under it)."
+        )
+    _refuse_unknown_columns(path, names, inputs, signals)
     found = set(names)
     absent = [c for c in ["t", *outputs, *inputs] if c not in found]
     if absent:
@@ -133,7 +181,19 @@ def _read_table(path, system):
 
     y = np.stack([col(c) for c in outputs], axis=1)
     u = np.stack([col(c) for c in inputs], axis=1)
-    return table.column("t").to_numpy(zero_copy_only=False), y, u, "u_cmd", None
+    extra = {}
+    for name, width in signals.items():
+        wanted = signal_columns(name, width)
+        have = [c for c in wanted if c in found]
+        if have and len(have) < width:
+            lacking = [c for c in wanted if c not in found]
+            raise ValueError(
+                f"telemetry {path} has the columns {have} but lacks {lacking}: the {name} "
+                f"columns come all {width} ({wanted[0]} .. {wanted[-1]}) or none."
+            )
+        if have:
+            extra[name] = np.stack([col(c) for c in wanted], axis=1)
+    return table.column("t").to_numpy(zero_copy_only=False), y, u, "u_cmd", None, extra
 
 
 def _seconds(t: np.ndarray, path) -> tuple[np.ndarray, float]:
@@ -169,21 +229,32 @@ def check_fixed_rate(t: np.ndarray, where: str, precision: float = np.finfo(floa
 
 
 def read_telemetry(
-    path: Path | str, system: AbstractControlAffineSystem, *, max_gap: float = 1.0
+    path: Path | str,
+    system: AbstractControlAffineSystem,
+    *,
+    max_gap: float = 1.0,
+    signals: Mapping[str, int] | None = None,
 ) -> Telemetry:
-    """Read and check telemetry (``.npz``, ``.csv`` or ``.parquet``) for ``system``."""
+    """Read and check telemetry (``.npz``, ``.csv`` or ``.parquet``) for ``system``, with
+    the optional ``signals`` (name: width) when the file has them."""
     path = Path(path)
+    signals = dict(signals or {})
     if not path.is_file():
         raise ValueError(f"telemetry file {path} does not exist.")
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        t, y, u, kind, truth = _read_npz(path, system)
+        t, y, u, kind, truth, extra = _read_npz(path, system, signals)
     elif suffix in (".csv", ".parquet"):
-        t, y, u, kind, truth = _read_table(path, system)
+        t, y, u, kind, truth, extra = _read_table(path, system, signals)
     else:
         raise ValueError(f"telemetry {path}: expected a .npz, .csv or .parquet file.")
-    if t.ndim != 1 or len(t) < 2:
-        raise ShapeError(f"telemetry {path}: t must have shape (N,) with N >= 2, got {t.shape}.")
+    if t.ndim != 1:
+        raise ShapeError(f"telemetry {path}: t must have shape (N,), got {t.shape}.")
+    if len(t) < 2:
+        raise ValueError(
+            f"telemetry {path} has {'no data rows' if len(t) == 0 else 'one data row'}: at "
+            "least two are needed, to know its sample rate."
+        )
     t, precision = _seconds(t, path)
     for name, a, width in (("y", y, system.n_outputs), ("u", u, system.n_inputs)):
         if a.shape != (len(t), width):
@@ -203,10 +274,12 @@ def read_telemetry(
     delta = check_fixed_rate(t, f"telemetry {path}", precision)
     if precision > np.finfo(float).eps:  # stored in single precision: on the grid it meant
         t = t[0] + delta * np.arange(len(t))
-    tel = Telemetry(t=t, y=y, u=u, input_kind=kind, truth=truth, path=path)
+    tel = Telemetry(t=t, y=y, u=u, input_kind=kind, truth=truth, path=path, signals=extra)
     missing = tel.missing
     if missing[0]:
-        raise ValueError(f"telemetry {path}: the first row has NaN in y or u: nothing to hold.")
+        raise ValueError(
+            f"telemetry {path}: the first row has NaN in y, u or a signal: nothing to hold."
+        )
     edges = np.diff(np.concatenate([[0], missing.astype(int), [0]]))
     for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
         gap = t[min(b, len(t) - 1)] - t[a - 1]

@@ -186,10 +186,27 @@ def fault_distribution() -> ScenarioDistribution:
     return ScenarioDistribution(bias_range=(0.005, 0.02), sensor_size_range=(0.005, 0.04))
 
 
-def initial_state(system: Spacecraft, reference: SinusoidalReference | None = None) -> State:
-    """The plant starts on the reference state (wheels at rest when modelled)."""
+def initial_state(
+    system: Spacecraft,
+    reference: SinusoidalReference | None = None,
+    *,
+    attitude_offset=None,
+    wheel_speed=None,
+) -> State:
+    """The plant starts on the reference state, ``attitude_offset`` (3,) (rad, roll, pitch,
+    yaw) off it when given, with its wheels (when modelled) at ``wheel_speed`` (4,) (rad/s,
+    relative to the body), at rest by default."""
     x = (SinusoidalReference() if reference is None else reference).state(0.0)
-    return jnp.concatenate([x, jnp.zeros(4)]) if system.wheel_momentum else x
+    if attitude_offset is not None:
+        x = x.at[:3].add(jnp.asarray(attitude_offset, dtype=float))
+    if not system.wheel_momentum:
+        if wheel_speed is not None:
+            raise ConfigurationError("wheel speeds need the plant with wheel_momentum=True.")
+        return x
+    speed = jnp.zeros(4) if wheel_speed is None else jnp.asarray(wheel_speed, dtype=float)
+    if speed.shape != (4,):
+        raise ConfigurationError(f"wheel_speed must have shape (4,), got {speed.shape}.")
+    return jnp.concatenate([x, speed])
 
 
 def observer_initial_state(
@@ -216,6 +233,7 @@ def observer(
     features: str = "fixed",
     *,
     trained: Path | None = None,
+    design=None,
     **overrides,
 ):
     r"""The case study's adaptive observer.
@@ -232,18 +250,22 @@ def observer(
     ``law`` ``"md"`` adapts with the elastic-net mirror map (``alpha``, ``beta``, ``eps``,
     $\xi = 1$), ``"gd"`` with the Euclidean map; gains, sigma-modification and the
     normalisation constant are `OBSERVER_DEFAULTS` unless overridden (``rate`` picks the
-    contraction design). Starts at `observer_initial_state` with zero weights.
+    contraction design; ``design``, a `ContractionDesign`, replaces it). Starts at
+    `observer_initial_state` with zero weights. On the model with measured wheel speeds
+    (``Spacecraft(measured_wheel_speeds=True)``) every feature map sees the wheel torques
+    only (`OnInputs`).
     """
     import numpy as np
 
     from ...adaptation import ElasticNet
-    from ...observers import AdaptiveObserver, Constant, InputAndBias, Rescaled
+    from ...observers import AdaptiveObserver, Constant, InputAndBias, OnInputs, Rescaled
 
     system = Spacecraft() if system is None else system
     if system.wheel_momentum or system.n_outputs != 6:
         raise ConfigurationError(
-            "the case-study observer is designed for the default model (n = 6, p = 6), got "
-            f"n = {system.n_states}, p = {system.n_outputs}."
+            "the case-study observer is designed for the default model or the model with "
+            f"measured wheel speeds (n = 6, p = 6), got n = {system.n_states}, "
+            f"p = {system.n_outputs}."
         )
     if law not in LAWS:
         raise ValueError(f"unknown law {law!r}: expected one of {', '.join(LAWS)}.")
@@ -256,7 +278,10 @@ def observer(
             f"unknown observer settings {sorted(unknown)}: expected {sorted(OBSERVER_DEFAULTS)}."
         )
     p = {**OBSERVER_DEFAULTS, **(LEARNED_OVERRIDES if features == "learned" else {}), **overrides}
-    design = observer_design(rate)
+    design = observer_design(rate) if design is None else design
+    # the feature maps see the wheel torques only: the measured wheel speeds are known
+    # signals of the model, not inputs a fault scales
+    commands = Spacecraft() if system.measured_wheel_speeds else system
 
     def mirror_map(n):
         if law == "gd":
@@ -265,7 +290,7 @@ def observer(
 
     if features == "fixed":
         phi_a, phi_s, wa0, ws0 = (
-            InputAndBias(system.n_inputs, input_scale=INPUT_SCALE),
+            InputAndBias(commands.n_inputs, input_scale=INPUT_SCALE),
             Constant(),
             None,
             None,
@@ -273,11 +298,11 @@ def observer(
     else:
         from ...learning import load_estimators
 
-        est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, system)
+        est_a, est_s, meta = load_estimators(TRAINED_DIR if trained is None else trained, commands)
         phi_a, phi_s = est_a.features, est_s.features
         wa0, ws0 = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
-    torque_of_row = _torque_of_row(phi_a, system)
-    mask = _own_torque_mask(torque_of_row, system) if p["own_torque_only"] else None
+    torque_of_row = _torque_of_row(phi_a, commands)
+    mask = _own_torque_mask(torque_of_row, commands) if p["own_torque_only"] else None
     if mask is not None and wa0 is not None:
         wa0 = mask * wa0
     scale = np.where([k is not None for k in torque_of_row], p["torque_feature"], 1.0)
@@ -285,6 +310,9 @@ def observer(
     if np.any(scale != 1.0):
         phi_a = Rescaled(phi_a, jnp.asarray(scale))
         wa0 = None if wa0 is None else wa0 / scale[:, None]
+    if system.measured_wheel_speeds:
+        torques = range(commands.n_inputs)
+        phi_a, phi_s = OnInputs(phi_a, torques), OnInputs(phi_s, torques)
     return AdaptiveObserver(
         gain=design.gain,
         metric=design.metric,
@@ -350,12 +378,27 @@ def run_scenario(
     wheel_momentum: bool = False,
     observer=None,
     save_every: int = 1,
+    attitude_noise: float | None = None,
+    rate_noise: float | None = None,
+    control_rate: float | None = None,
+    attitude_offset=None,
+    wheel_speed0=None,
+    plant: Spacecraft | None = None,
+    faults: FaultScenario | None = None,
+    reference: SinusoidalReference | None = None,
 ):
     """Simulate scenario ``name`` with the case-study controller, from the reference state.
 
     ``noise_std`` is the white-noise std on attitude (rad) and rates (rad/s), drawn from
-    ``seed``; ``observer`` (e.g. `observer`) is co-simulated on the same samples. Returns a
-    `CaseStudyRun`; raises `DivergenceError` if the run diverged.
+    ``seed``; ``attitude_noise`` and ``rate_noise`` replace it for each. ``observer`` (e.g.
+    `observer`) is co-simulated on the same samples. ``control_rate`` (Hz, default: every
+    step ``dt``) runs the controller at its own rate with a zero-order hold (a whole number
+    of steps). The plant starts ``attitude_offset`` (rad) off the reference, its wheels
+    (``wheel_momentum``) at ``wheel_speed0`` (rad/s). ``plant`` replaces the simulated
+    spacecraft (e.g. with other inertia or tilted axes), while the controller allocates
+    with the nominal axes of ``elevation``, as on board; ``faults`` replaces the
+    scenario's faults and ``reference`` the attitude reference. Returns a `CaseStudyRun`;
+    raises `DivergenceError` if the run diverged.
     """
     from ...simulation import simulate
     from .. import CaseStudyRun
@@ -363,22 +406,41 @@ def run_scenario(
     n_steps = round(horizon / dt)
     if n_steps < 1 or abs(n_steps * dt - horizon) > 1e-9 * max(1.0, horizon):
         raise ValueError(f"horizon {horizon} s must be a whole number of steps dt = {dt} s.")
+    control_every = 1
+    if control_rate is not None:
+        control_every = round(1.0 / (control_rate * dt))
+        if control_every < 1 or abs(control_every * dt * control_rate - 1.0) > 1e-9:
+            raise ValueError(
+                f"the control rate {control_rate:g} Hz must be a whole number of steps of "
+                f"dt = {dt:g} s (a period of {1 / control_rate:g} s)."
+            )
     system = Spacecraft(elevation=elevation, wheel_momentum=wheel_momentum)
-    controller = AttitudePD(system)
+    system = system if plant is None else plant
+    controller = AttitudePD(Spacecraft(elevation=elevation), reference=reference)
     # Zero noise is drawn too (and adds exactly 0): one compiled simulation serves every
     # noise level, clean runs included.
-    noise = measurement_noise(noise_std, noise_std, system=system)
+    noise = measurement_noise(
+        noise_std if attitude_noise is None else attitude_noise,
+        noise_std if rate_noise is None else rate_noise,
+        system=system,
+    )
     trajectory = simulate(
         system,
         controller,
-        scenario(name),
-        initial_state(system, controller.reference),
+        scenario(name) if faults is None else faults,
+        initial_state(
+            system,
+            controller.reference,
+            attitude_offset=attitude_offset,
+            wheel_speed=wheel_speed0,
+        ),
         dt=dt,
         n_steps=n_steps,
         noise=noise,
         key=jax.random.key(seed),
         observer=observer,
         save_every=save_every,
+        control_every=control_every,
     ).raise_if_diverged()
     reference = jax.vmap(controller.reference)(trajectory.t)[0]
     return CaseStudyRun(
@@ -511,6 +573,7 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
 
 
 from ._campaign import campaign as campaign  # noqa: E402
+from ._diagnose import diagnose as diagnose  # noqa: E402
 from ._reproduce import ETA_SETTINGS as ETA_SETTINGS  # noqa: E402
-from ._reproduce import diagnose as diagnose  # noqa: E402
 from ._reproduce import reproduce as reproduce  # noqa: E402
+from ._telemetry import operator_telemetry as operator_telemetry  # noqa: E402

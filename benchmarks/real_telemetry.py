@@ -1,0 +1,227 @@
+"""`mirrorfdi diagnose` on telemetry like a real spacecraft's (docs/decisions.md, "Real telemetry").
+
+The plant is the case study's with wheel momentum (the wheels' tachometer speeds recorded),
+the control loop at 100 Hz with a zero-order hold, the start (0.01, -0.008, 0.006) rad off
+the reference, white noise of 1e-4 rad and rad/s, telemetry at 100 Hz written as the CSV
+`mirrorfdi simulate --telemetry-rate 100` writes, and each file diagnosed by `diagnose` as an
+operator would run it: thresholds calibrated on fault-free runs that match the file, the
+noise estimated from the file, the control rate read off it. The cases:
+
+| case | runs | target |
+| --- | --- | --- |
+| nominal, wheels from rest | 20 seeds | no alarm on any channel |
+| nominal, wheel speeds drawn in +-300 rpm | 20 seeds | no alarm on any channel |
+| Scenario A and B, both wheel-speed cases | 5 seeds each | every faulty channel detected within 3 s; no alarm on a healthy channel; eta_hat of a faulty wheel within 0.1 of the truth from onset + 5 s to the end of its window |
+| inertia +-5 %, axes tilted <= 1 deg, as above | 10 seeds | the same |
+
+The mismatched plants draw each principal inertia uniformly within 5 % of the model's, each
+wheel axis tilted uniformly by up to 1 deg in a random direction, and whether the wheels'
+inertia is in the body's; their 10 seeds each run nominal, A and B, with the wheels from
+rest on even seeds and drawn in +-300 rpm on odd ones. Settings were chosen on the cases of
+``--seed-offset 1000``; the table of docs/decisions.md is of seed offset 0, apart from them.
+
+Run: .venv/bin/python benchmarks/real_telemetry.py --out out/real [--methods md,ekf]
+[--quick] (about 20 minutes per method on 2 cores; --quick: 2 seeds per case).
+"""
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pyarrow as pa  # noqa: E402
+import pyarrow.csv  # noqa: E402
+
+from mirrorfdi.casestudies import spacecraft as sc  # noqa: E402
+from mirrorfdi.casestudies.spacecraft import _reproduce as rep  # noqa: E402
+
+OFFSET = (0.01, -0.008, 0.006)  # rad
+NOISE = 1e-4  # rad, rad/s
+SPIN_RPM = 300.0
+DETECT_WITHIN_S = 3.0
+ETA_WITHIN = 0.1
+#: (label, scenario, wheels, mismatch, seeds)
+CASES = [
+    ("nominal, wheels from rest", "nominal", "rest", False, 20),
+    ("nominal, wheels +-300 rpm", "nominal", "spin", False, 20),
+    ("A, wheels from rest", "A", "rest", False, 5),
+    ("A, wheels +-300 rpm", "A", "spin", False, 5),
+    ("B, wheels from rest", "B", "rest", False, 5),
+    ("B, wheels +-300 rpm", "B", "spin", False, 5),
+    ("nominal, mismatched plant", "nominal", "alternate", True, 10),
+    ("A, mismatched plant", "A", "alternate", True, 10),
+    ("B, mismatched plant", "B", "alternate", True, 10),
+]
+
+
+def plant_of(rng, mismatch: bool):
+    """The simulated spacecraft, and what was drawn."""
+    if not mismatch:
+        return sc.Spacecraft(wheel_momentum=True), {}
+    scale = rng.uniform(0.95, 1.05, 3)
+    axes = np.asarray(sc.wheel_axes())
+    v = rng.standard_normal((3, 4))
+    v -= axes * np.sum(v * axes, axis=0, keepdims=True)
+    v /= np.linalg.norm(v, axis=0, keepdims=True)
+    tilt = np.radians(rng.uniform(0.0, 1.0, 4))
+    counted = bool(rng.integers(2))
+    plant = sc.Spacecraft(
+        wheel_momentum=True,
+        inertia=np.diag(np.asarray(sc.INERTIA_DIAG) * scale),
+        axes=np.cos(tilt) * axes + np.sin(tilt) * v,
+        wheels_in_inertia=counted,
+    )
+    drawn = {
+        "inertia_scale": scale.round(4).tolist(),
+        "axis_tilt_deg": np.degrees(tilt).round(3).tolist(),
+        "wheels_in_inertia": counted,
+    }
+    return plant, drawn
+
+
+def make_file(folder: Path, scenario: str, wheels: str, mismatch: bool, seed: int):
+    """Simulate one case and write its telemetry.csv and truth.npz, as `mirrorfdi simulate`
+    does; returns the two paths and what was drawn."""
+    rng = np.random.default_rng([seed, {"nominal": 0, "A": 1, "B": 2}[scenario], mismatch])
+    spin = wheels == "spin" or (wheels == "alternate" and seed % 2 == 1)
+    speed0 = rng.uniform(-1.0, 1.0, 4) * SPIN_RPM * 2 * math.pi / 60 if spin else np.zeros(4)
+    plant, drawn = plant_of(rng, mismatch)
+    run = sc.run_scenario(
+        scenario,
+        noise_std=NOISE,
+        seed=seed,
+        control_rate=100.0,
+        attitude_offset=jnp.asarray(OFFSET),
+        wheel_speed0=jnp.asarray(speed0),
+        plant=plant,
+    )
+    columns, truth = sc.operator_telemetry(plant, run.trajectory, 10)
+    folder.mkdir(parents=True, exist_ok=True)
+    pyarrow.csv.write_csv(pa.table(columns), folder / "telemetry.csv")
+    np.savez_compressed(folder / "truth.npz", **truth)
+    drawn["wheel_speed0_rpm"] = (speed0 * 60 / (2 * math.pi)).round(1).tolist()
+    return folder / "telemetry.csv", folder / "truth.npz", drawn
+
+
+def score(result: dict, estimates: Path, truth: Path) -> dict:
+    """The targets' values for one diagnosed file."""
+    det = result["metrics"]["detection"]
+    delays = {
+        name: m["max_delay_s"] if not m["missed"] else math.inf
+        for name, m in det["channels"].items()
+        if m["windows"]
+    }
+    est, tr = np.load(estimates), np.load(truth)
+    t, eta_hat, eta = est["t"], est["eta_hat"], tr["eta"]
+    eta_error = {}
+    for j in range(4):
+        lossy = eta[:, j] != 1.0
+        if lossy.any():
+            onset, end = t[lossy][0], t[lossy][-1]
+            w = (t >= onset + rep.SETTLE_S) & (t <= end)
+            eta_error[f"wheel {j + 1}"] = float(np.abs(eta_hat[w, j] - eta[w, j]).max())
+    return {
+        "false_alarms": det["false_alarms"],
+        "alarmed": result["isolated"],
+        "max_delay_s": max(delays.values(), default=None),
+        "delays_s": delays,
+        "eta_max_error": eta_error,
+        "met": det["false_alarms"] == 0
+        and all(d <= DETECT_WITHIN_S for d in delays.values())
+        and all(e <= ETA_WITHIN for e in eta_error.values()),
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--methods", default="md")
+    parser.add_argument("--seed-offset", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="2 seeds per case")
+    parser.add_argument("--cases", default=None, help="comma-separated case indices")
+    args = parser.parse_args(argv)
+    methods = args.methods.split(",")
+    cases = list(enumerate(CASES))
+    if args.cases:
+        keep = {int(c) for c in args.cases.split(",")}
+        cases = [(i, c) for i, c in cases if i in keep]
+    args.out.mkdir(parents=True, exist_ok=True)
+    results_path = args.out / "results.json"
+    rows = json.loads(results_path.read_text()) if results_path.is_file() else []
+    done = {(r["case"], r["seed"], r["method"]) for r in rows}
+    cache = args.out / "calibrations"
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for index, (label, scenario, wheels, mismatch, seeds) in cases:
+            for k in range(2 if args.quick else seeds):
+                seed = args.seed_offset + k
+                todo = [m for m in methods if (label, seed, m) not in done]
+                if not todo:
+                    continue
+                folder = Path(tmp) / f"case{index}-{seed}"
+                csv, truth, drawn = make_file(folder, scenario, wheels, mismatch, seed)
+                for method in todo:
+                    out = folder / method
+                    t0 = time.perf_counter()
+                    result = sc.diagnose(
+                        csv, out, method=method, truth=truth, calibration_cache=cache
+                    )
+                    row = {
+                        "case": label,
+                        "seed": seed,
+                        "method": method,
+                        "drawn": drawn,
+                        "wall_s": time.perf_counter() - t0,
+                        "calibration_cached": result["calibration_cached"],
+                        "thresholds": result["thresholds"],
+                        **score(result, out / "estimates.npz", truth),
+                    }
+                    rows.append(row)
+                    results_path.write_text(json.dumps(rows, indent=1) + "\n")
+                    print(
+                        f"[{time.perf_counter() - start:6.0f} s] {label} seed {seed} "
+                        f"{method}: met {row['met']}, false alarms {row['false_alarms']} "
+                        f"{row['alarmed']}, delay {row['max_delay_s']}, eta "
+                        f"{ {k: round(v, 3) for k, v in row['eta_max_error'].items()} }",
+                        flush=True,
+                    )
+    print(table(rows, methods))
+    return 0
+
+
+def table(rows: list[dict], methods) -> str:
+    """The Markdown table of docs/decisions.md: per case and method, the runs meeting every
+    target, the false alarms, the largest delay and the largest eta error."""
+    lines = [
+        "| case | method | runs met | false alarms (runs) | largest delay (s) | largest eta error |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for label, *_ in CASES:
+        for method in methods:
+            mine = [r for r in rows if r["case"] == label and r["method"] == method]
+            if not mine:
+                continue
+            delays = [r["max_delay_s"] for r in mine if r["max_delay_s"] is not None]
+            errors = [e for r in mine for e in r["eta_max_error"].values()]
+            lines.append(
+                f"| {label} | {method.upper()} | {sum(r['met'] for r in mine)} / {len(mine)} | "
+                f"{sum(r['false_alarms'] for r in mine)} ({sum(r['false_alarms'] > 0 for r in mine)}) | "
+                + (f"{max(delays):.2f}" if delays else "–")
+                + " | "
+                + (f"{max(errors):.3f}" if errors else "–")
+                + " |"
+            )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

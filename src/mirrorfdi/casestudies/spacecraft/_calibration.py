@@ -1,0 +1,173 @@
+r"""Thresholds for a telemetry file, calibrated on fault-free runs that match it.
+
+A decision threshold is only as good as the fault-free runs it comes from. Those of
+`mirrorfdi diagnose` match the file in what can be read off it (its sample rate and length,
+its noise, its control loop's period, the range of its wheel speeds) and span what cannot:
+a plant that differs from the model as real plants do (`PLANT_TOLERANCE`), a manoeuvre that
+is not the case study's, and a start off the reference. `CalibrationPlan` says all of it,
+is written into the report, and keys a cache of calibrations, so that the files of one
+spacecraft calibrate once.
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+#: What the calibration runs assume of the plant beyond what the file shows, and why.
+PLANT_TOLERANCE = {
+    # each principal moment of inertia 5 % off the model's, up or down (the runs take the
+    # bound: a mass-properties table is rarely better, and a peak grows with the error)
+    "inertia_fraction": 0.05,
+    # each wheel axis tilted by 1 deg from the pyramid's, in a random direction
+    "axis_tilt_deg": 1.0,
+    # rad per axis: the plant starts this far off its reference at most (uniform), so that
+    # the runs see a start transient; the observer starts on the first sample
+    "attitude_offset_rad": 0.01,
+}
+#: The manoeuvre of a run: the case study's reference with its amplitudes scaled by
+#: U[0.5, 1.5] per axis and uniform phases, as for the learned features' training data.
+REFERENCE_SCALE = (0.5, 1.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationPlan:
+    """The fault-free runs of one calibration.
+
+    ``n_samples`` telemetry samples every ``every`` steps of the simulator's `DT`, the
+    controller every ``control_every`` steps (zero-order hold); white noise of std
+    ``attitude_noise`` (rad) and ``rate_noise`` (rad/s); wheels spinning from speeds drawn
+    uniformly in +-``wheel_speed_max`` (rad/s) when the model has wheel momentum, none
+    otherwise (``None``); ``runs`` runs from ``seed``; the `PLANT_TOLERANCE` entries.
+    """
+
+    n_samples: int
+    every: int
+    control_every: int
+    attitude_noise: float
+    rate_noise: float
+    wheel_speed_max: float | None
+    runs: int
+    seed: int = 2000
+    inertia_fraction: float = PLANT_TOLERANCE["inertia_fraction"]
+    axis_tilt_deg: float = PLANT_TOLERANCE["axis_tilt_deg"]
+    attitude_offset_rad: float = PLANT_TOLERANCE["attitude_offset_rad"]
+
+    @property
+    def horizon(self) -> float:
+        from . import DT
+
+        return (self.n_samples - 1) * self.every * DT
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def key(self, method: str, trained: Path | None) -> str:
+        """What names a calibration in a cache: the plan, the method and the estimators."""
+        what = {"plan": self.to_json(), "method": method, "trained": str(trained or "")}
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
+
+    def describe(self) -> str:
+        """One paragraph for the report."""
+        from . import DT
+        from ._telemetry import rpm
+
+        wheels = (
+            "wheels at rest"
+            if self.wheel_speed_max == 0
+            else f"wheel speeds drawn in +-{rpm(self.wheel_speed_max):.0f} rpm"
+            if self.wheel_speed_max is not None
+            else "no wheel momentum (the model's plant)"
+        )
+        return (
+            f"{self.runs} fault-free runs of {self.horizon:g} s, recorded every "
+            f"{self.every * DT:g} s, the control loop at {1 / (self.control_every * DT):g} Hz "
+            f"with a zero-order hold, white noise of {self.attitude_noise:.3g} rad and "
+            f"{self.rate_noise:.3g} rad/s, {wheels}; each with a plant that differs from the "
+            f"model: every principal inertia {100 * self.inertia_fraction:g} % off (up or "
+            f"down at random), every wheel axis tilted by {self.axis_tilt_deg:g} deg, and "
+            "the wheels' inertia counted in the body's in every other run; a random "
+            f"manoeuvre (the reference's amplitudes x U{REFERENCE_SCALE}, random phases) "
+            f"from up to {self.attitude_offset_rad:g} rad off it."
+        )
+
+
+def calibration_run(plan: CalibrationPlan, i: int):
+    """Run ``i`` of ``plan``: (t, y, u_cmd, wheel speeds or None) at the telemetry samples,
+    and what was drawn."""
+    import jax.numpy as jnp
+
+    from . import (
+        DT,
+        INERTIA_DIAG,
+        REFERENCE_AMPLITUDE,
+        SinusoidalReference,
+        Spacecraft,
+        run_scenario,
+        wheel_axes,
+    )
+
+    rng = np.random.default_rng([plan.seed, i])
+    scale = 1.0 + plan.inertia_fraction * rng.choice([-1.0, 1.0], 3)
+    axes = np.asarray(wheel_axes())
+    v = rng.standard_normal((3, 4))
+    v -= axes * np.sum(v * axes, axis=0, keepdims=True)  # perpendicular to each axis
+    v /= np.linalg.norm(v, axis=0, keepdims=True)
+    tilt = math.radians(plan.axis_tilt_deg)
+    momentum = plan.wheel_speed_max is not None
+    plant = Spacecraft(
+        inertia=np.diag(np.asarray(INERTIA_DIAG) * scale),
+        axes=math.cos(tilt) * axes + math.sin(tilt) * v,
+        wheel_momentum=momentum,
+        wheels_in_inertia=i % 2 == 0,
+    )
+    reference = SinusoidalReference(
+        amplitude=np.asarray(REFERENCE_AMPLITUDE) * rng.uniform(*REFERENCE_SCALE, 3),
+        phase=rng.uniform(0.0, 2 * math.pi, 3),
+    )
+    offset = rng.uniform(-plan.attitude_offset_rad, plan.attitude_offset_rad, 3)
+    speed0 = rng.uniform(-1.0, 1.0, 4) * plan.wheel_speed_max if momentum else None
+    run = run_scenario(
+        "nominal",
+        horizon=plan.horizon,
+        dt=DT,
+        seed=plan.seed + i,
+        attitude_noise=plan.attitude_noise,
+        rate_noise=plan.rate_noise,
+        control_rate=1.0 / (plan.control_every * DT),
+        attitude_offset=jnp.asarray(offset),
+        wheel_speed0=None if speed0 is None else jnp.asarray(speed0),
+        plant=plant,
+        reference=reference,
+        save_every=plan.every,
+    )
+    tr = run.trajectory
+    speeds = np.asarray(tr.x)[:, 6:10] if momentum else None
+    drawn = {
+        "inertia_scale": scale.tolist(),
+        "wheels_in_inertia": i % 2 == 0,
+        "attitude_offset_rad": offset.tolist(),
+        "wheel_speed0_rad_s": None if speed0 is None else speed0.tolist(),
+    }
+    return (np.asarray(tr.t), np.asarray(tr.y), np.asarray(tr.u_cmd), speeds), drawn
+
+
+def load_cached(cache: Path | None, key: str) -> dict | None:
+    """A calibration saved under ``key`` in the folder ``cache``, or None."""
+    if cache is None:
+        return None
+    path = Path(cache) / f"calibration-{key}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def save_cached(cache: Path | None, key: str, entry: dict) -> None:
+    if cache is None:
+        return
+    Path(cache).mkdir(parents=True, exist_ok=True)
+    path = Path(cache) / f"calibration-{key}.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(entry, indent=2) + "\n")
+    tmp.replace(path)  # a reader never sees half a file

@@ -1,0 +1,497 @@
+r"""The diagnosis of recorded spacecraft telemetry (`mirrorfdi diagnose`, docs/decisions.md).
+
+The file is read and checked (`_telemetry`); with the wheels' tachometer speeds the
+estimators run on the body carrying spinning wheels, the measured momentum a known input
+(`Spacecraft(measured_wheel_speeds=True)`), and without them on the model without wheel
+momentum, which the report says. The estimator starts on the file's first sample. Decision
+thresholds come from a `mirrorfdi reproduce` metrics.json, or from fault-free runs that
+match the file (`_calibration`), which the report describes.
+"""
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ..._core.errors import DivergenceError
+from ._calibration import CalibrationPlan, calibration_run, load_cached, save_cached
+from ._reproduce import (
+    DECISIONS,
+    ETA_SETTINGS,
+    EXCITATION_SETTINGS,
+    METHODS,
+    NOISE_STD,
+    SAVED_ESTIMATES,
+    channels,
+    decide,
+    evaluate,
+    method_observer,
+    threshold_floor,
+)
+from ._telemetry import WHEEL_SPEED, control_period, noise_level, rpm
+
+#: Calibration runs when none is asked for: the plant's differences from the model (a
+#: random direction for each) move the fault-free peaks more than the noise does.
+CALIBRATION_RUNS = 6
+#: The wheel-speed range of the calibration runs is the file's, rounded up to this (rad/s:
+#: 100 rpm), and the noise the file's, to the nearest of 10 steps per decade, so that the
+#: files of one spacecraft share a calibration (``calibration_cache``).
+WHEEL_SPEED_GRID = 100 * 2 * math.pi / 60
+NOISE_STEPS_PER_DECADE = 10
+#: The observer's contraction rate along the file, as a share of its design rate, below
+#: which its gain is designed again along the file's own samples.
+MIN_CONTRACTION_SHARE = 0.5
+
+
+def _noise_grid(std: float) -> float:
+    """``std`` to the nearest of `NOISE_STEPS_PER_DECADE` steps per decade (0 stays 0)."""
+    if std <= 0:
+        return 0.0
+    n = NOISE_STEPS_PER_DECADE
+    return float(f"{10 ** (round(n * math.log10(std)) / n):.3g}")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Estimator:
+    """How the file is observed: the model, its inputs, and the observer's settings."""
+
+    model: object
+    method: str
+    trained: Path | None
+    measurement_std: np.ndarray  # (6,) rad, rad/s: the Kalman filters' R
+    design: object = None  # a ContractionDesign replacing the case study's, or None
+
+    def inputs(self, u, speeds):
+        return u if speeds is None else np.concatenate([u, speeds], axis=1)
+
+    def observer(self, y0):
+        obs = method_observer(self.model, self.method, self.trained)
+        if self.design is not None:
+            obs = eqx.tree_at(
+                lambda o: (o.gain, o.metric),
+                obs,
+                (jnp.asarray(self.design.gain), jnp.asarray(self.design.metric)),
+            )
+        # the estimate starts on the first sample: attitude and rates are all measured
+        obs = eqx.tree_at(lambda o: o.x_hat0, obs, jnp.asarray(y0, dtype=float))
+        if self.method in ("ekf", "ukf"):
+            # never below the variance the filters were tuned with
+            r = np.maximum(self.measurement_std, NOISE_STD) ** 2
+            obs = eqx.tree_at(lambda o: o.R, obs, jnp.asarray(r))
+        return obs
+
+    def observe(self, t, y, u, speeds):
+        """The estimates, eta_hat and the excitation it divides by, on one record."""
+        from ...decisions import effectiveness, excitation
+        from ...observers import observe_telemetry
+
+        complete = np.isfinite(y).all(axis=1)
+        obs = self.observer(y[int(np.argmax(complete))])
+        try:
+            run = observe_telemetry(self.model, obs, t, y, self.inputs(u, speeds))
+            run = run.raise_if_diverged()
+        except DivergenceError as err:
+            raise DivergenceError(
+                f"{err} Check the telemetry's units: t in s, angles in rad, rates in rad/s, "
+                "torques in N m, wheel speeds in rad/s."
+            ) from err
+        a = run.arrays()
+        torque = np.asarray(run.u)[:, :4]
+        a["eta_hat"] = effectiveness(a["t"], torque, a["fa_hat"], **ETA_SETTINGS)
+        # what each eta_hat had to go on: a loss changes the torque by (1 - eta) times this
+        a["excitation"] = excitation(a["t"], torque, **EXCITATION_SETTINGS)
+        return a
+
+
+def _contraction_along(model, t, y, v, every_s: float = 0.5):
+    """The case-study design's contraction rate (1/s) at samples of the file, every
+    ``every_s`` (the estimate's Jacobian there, with the measured inputs)."""
+    from ...observers import contraction_rates
+    from . import observer_design
+
+    design = observer_design()
+    step = max(1, round(every_s / float(t[1] - t[0])))
+    ok = (np.isfinite(y).all(axis=1) & np.isfinite(v).all(axis=1))[::step]
+    xs, vs = y[::step][ok], v[::step][ok]
+    return design, xs, vs, contraction_rates(model, design.metric, design.gain, xs, vs)
+
+
+def _truth_from(path: Path | None, tel, n_states: int):
+    """The file's own truth, or that of a ``--truth`` file (a truth.npz of `mirrorfdi
+    simulate`), on the telemetry's samples; the states cut to the model's."""
+    truth = tel.truth
+    if path is not None:
+        try:
+            with np.load(path) as data:
+                truth = {k: np.asarray(data[k], dtype=float) for k in ("t", "x", "eta", "fa", "fs")}
+        except (OSError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"{path} is not a truth file (arrays t, x, eta, fa, fs as `mirrorfdi simulate` "
+                f"writes in truth.npz): {err}"
+            ) from err
+        if truth["t"].shape != tel.t.shape or not np.allclose(truth["t"], tel.t, atol=1e-9):
+            raise ValueError(
+                f"the truth {path} is not on the telemetry's samples: {truth['t'].size} samples "
+                f"from {truth['t'][0]:.6g} s against {tel.t.size} from {tel.t[0]:.6g} s."
+            )
+    if truth is None:
+        return None
+    return {k: v for k, v in truth.items() if k != "t"} | {"x": truth["x"][:, :n_states]}
+
+
+def _thresholds_from_file(path: Path, method: str, names) -> np.ndarray:
+    try:
+        saved = json.loads(Path(path).read_text())["thresholds"][method]["threshold"]
+        return np.array([saved[n] for n in names])
+    except (OSError, KeyError, ValueError, TypeError) as err:
+        raise ValueError(
+            f"{path} has no thresholds for method {method!r} and channels {names} "
+            f"(expected a metrics.json written by mirrorfdi reproduce): {err!r}"
+        ) from err
+
+
+def _calibrate(est, plan, cache, say):
+    """The `Calibration` of ``plan`` (from the cache when it holds it), and whether it was
+    cached."""
+    from ...decisions import dwell_peaks, fdi_statistics, thresholds_from_peaks
+
+    key = plan.key(est.method, est.trained)
+    entry = load_cached(cache, key)
+    cached = entry is not None
+    if entry is None:
+        peaks, drawn = [], []
+        for i in range(plan.runs):
+            say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
+            (t, y, u, speeds), what = calibration_run(plan, i)
+            r = est.observe(t, y, u, speeds)
+            stat = fdi_statistics(r["eta_hat"], r["fs_hat"])
+            arm = float(t[0]) + DECISIONS["arm_after_s"]
+            peaks.append(dwell_peaks(t, stat, dwell=DECISIONS["dwell_s"], arm_after=arm).tolist())
+            drawn.append(what)
+        entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
+        save_cached(cache, key, entry)
+    peaks = np.asarray(entry["peaks"], dtype=float)
+    calibration = thresholds_from_peaks(
+        peaks,
+        false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
+        margin=DECISIONS["margin"],
+        floor=threshold_floor(est.model),
+        dwell=DECISIONS["dwell_s"],
+        arm_after=DECISIONS["arm_after_s"],
+    )
+    return calibration, cached
+
+
+def diagnose(
+    path: Path,
+    out: Path,
+    *,
+    method: str = "md",
+    thresholds: Path | None = None,
+    calibration_runs: int = CALIBRATION_RUNS,
+    noise_std: float | None = None,
+    control_rate: float | None = None,
+    truth: Path | None = None,
+    calibration_cache: Path | None = None,
+    trained: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Estimators, decisions and report on recorded telemetry (`_telemetry.read` formats).
+
+    Thresholds come from a ``mirrorfdi reproduce`` metrics.json (``thresholds``), or are
+    calibrated on ``calibration_runs`` fault-free runs that match the file
+    (`CalibrationPlan`): its rate and length, its noise (estimated from the file unless
+    ``noise_std`` gives it, rad and rad/s), its control rate (Hz; read off the held
+    commands unless ``control_rate`` gives it), its wheel-speed range, and a plant that
+    differs from the model by `PLANT_TOLERANCE`. ``calibration_cache``: a folder where
+    calibrations are kept and found again. ``truth``: a truth.npz of `mirrorfdi simulate`
+    on the file's samples, to score the diagnosis against.
+    """
+    from ...metrics import markdown_table
+    from ...plots import estimates_plot, event_timeline_plot
+    from . import DT, OBSERVER_RATE, Spacecraft
+    from ._telemetry import read
+
+    say = progress or (lambda _msg: None)
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: expected one of {', '.join(METHODS)}.")
+    if calibration_runs < 1:
+        raise ValueError(f"calibration_runs must be at least 1, got {calibration_runs}.")
+    if noise_std is not None and not noise_std >= 0:
+        raise ValueError(f"noise_std must be >= 0 (rad, rad/s), got {noise_std!r}.")
+    if control_rate is not None and not control_rate > 0:
+        raise ValueError(f"control_rate must be positive (Hz), got {control_rate!r}.")
+    if Path(path).name == "truth.npz":
+        raise ValueError(
+            f"{path} holds the truth of a simulated run, not telemetry: diagnose the "
+            "telemetry.csv beside it, with --truth pointing at this file."
+        )
+    base = Spacecraft()
+    tel = read(path, base)
+    speeds = tel.signals.get(WHEEL_SPEED)
+    step = tel.sample_step
+    every = round(step / DT)
+    if every < 1 or abs(every * DT - step) > 1e-6 * step:
+        raise ValueError(
+            f"telemetry {path} is sampled every {step:.9g} s; the case study needs a whole "
+            f"multiple of its {DT:g} s step to calibrate at the same rate."
+        )
+    span = float(tel.t[-1] - tel.t[0])
+    if span <= DECISIONS["arm_after_s"]:
+        raise ValueError(
+            f"telemetry {path} is too short: its {len(tel.t)} rows span {span:.6g} s, and "
+            f"alarms are armed only after the first {DECISIONS['arm_after_s']:g} s (the "
+            "observer's start transient); a diagnosis needs a longer file."
+        )
+    attitude = np.abs(tel.y[:, :3])
+    if np.nanmax(attitude) > np.pi + 0.1:  # a margin for noise around a wrapped angle
+        k = int(np.nanargmax(attitude.max(axis=1)))
+        raise ValueError(
+            f"telemetry {path}: an attitude of {np.nanmax(attitude):.4g} at t = {tel.t[k]:.6g} s "
+            "is beyond pi rad; the angles must be in rad (degrees?)."
+        )
+    model = base if speeds is None else Spacecraft(measured_wheel_speeds=True)
+    names, _ = channels(model)
+    true = _truth_from(truth, tel, model.n_states)
+
+    # what the file says of itself, which the calibration matches
+    estimated = noise_level(tel.y)
+    noise = (noise_std, noise_std) if noise_std is not None else estimated
+    period, period_fit = control_period(tel.u)
+    control_every = every * period
+    if control_rate is not None:
+        control_every = round(1.0 / (control_rate * DT))
+        if control_every < 1 or abs(control_every * DT * control_rate - 1) > 1e-9:
+            raise ValueError(
+                f"the control rate {control_rate:g} Hz must be a whole number of the case "
+                f"study's {DT:g} s steps."
+            )
+    speed_max = None
+    if speeds is not None:
+        speed_max = WHEEL_SPEED_GRID * math.ceil(np.nanmax(np.abs(speeds)) / WHEEL_SPEED_GRID)
+    est = _Estimator(
+        model=model,
+        method=method,
+        trained=trained,
+        measurement_std=np.repeat(np.asarray(noise, dtype=float), 3),
+    )
+    contraction = None
+    if method in ("md", "gd"):
+        design, xs, vs, rates = _contraction_along(model, tel.t, tel.y, est.inputs(tel.u, speeds))
+        contraction = {"design_rate": OBSERVER_RATE, "min_along_file": float(rates.min())}
+        if rates.min() < MIN_CONTRACTION_SHARE * OBSERVER_RATE:
+            from ...observers import design_observer_gain
+
+            say("designing the observer's gain along the file (its wheels spin fast)")
+            redesign = design_observer_gain(model, xs, vs, rate=OBSERVER_RATE)
+            est = dataclasses.replace(est, design=redesign)
+            contraction["redesigned_min_along_file"] = redesign.achieved_rate
+
+    out.mkdir(parents=True, exist_ok=True)
+    say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
+    r = est.observe(tel.t, tel.y, tel.u, speeds)
+    plan = None
+    calibration = None
+    cached = False
+    if thresholds is not None:
+        threshold = _thresholds_from_file(thresholds, method, names)
+        threshold_source = str(thresholds)
+    else:
+        plan = CalibrationPlan(
+            n_samples=len(tel.t),
+            every=every,
+            control_every=control_every,
+            attitude_noise=noise_std if noise_std is not None else _noise_grid(estimated[0]),
+            rate_noise=noise_std if noise_std is not None else _noise_grid(estimated[1]),
+            wheel_speed_max=speed_max,
+            runs=calibration_runs,
+        )
+        calibration, cached = _calibrate(est, plan, calibration_cache, say)
+        threshold = calibration.threshold
+        threshold_source = f"calibrated on {calibration_runs} fault-free runs that match the file"
+    det = decide(r, threshold, model)
+    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
+    wheels = list(model.actuator_fault_names)
+
+    def event_json(e):
+        """The event, and for a wheel the torque RMS its eta_hat had when the alarm rose."""
+        k = int(np.searchsorted(r["t"], e.detected_at))
+        torque = (
+            float(r["excitation"][k, wheels.index(e.channel)]) if e.kind == "actuator" else None
+        )
+        return {**e.to_json(), "torque_rms_at_detection_N_m": torque}
+
+    alarm_any = det.alarm.any(axis=0)
+    model_info = {
+        "wheel_speeds": speeds is not None,
+        "wheel_speed_max_rpm": None if speeds is None else float(rpm(np.nanmax(np.abs(speeds)))),
+        "noise_estimated": {"attitude_rad": estimated[0], "rate_rad_s": estimated[1]},
+        "noise_used": {"attitude_rad": noise[0], "rate_rad_s": noise[1]},
+        "noise_source": "given" if noise_std is not None else "estimated from the file",
+        "control_period_samples": period,
+        "control_period_fit": period_fit,
+        "control_rate_hz": 1.0 / (control_every * DT),
+        "control_rate_source": "given" if control_rate is not None else "read off the commands",
+        "contraction": contraction,
+    }
+    result = {
+        "telemetry": str(path),
+        "samples": len(tel.t),
+        "sample_step_s": step,
+        "sample_rate_hz": 1.0 / step,
+        "missing_samples": int(r["missing"].sum()),
+        "input": tel.input_kind,
+        "method": method,
+        "model": model_info,
+        "decisions": DECISIONS,
+        "thresholds": dict(zip(names, np.asarray(threshold).tolist())),
+        "threshold_source": threshold_source,
+        "calibration_plan": None if plan is None else plan.to_json(),
+        "calibration_cached": cached,
+        "calibration": None if calibration is None else calibration.to_json(names),
+        "events": [event_json(e) for e in det.events],
+        "isolated": [n for n, on in zip(names, alarm_any) if on],
+        "first_alarm_s": det.first_alarm_s(),
+        "metrics": None,
+    }
+    figures = ["estimates.png", "events.png"]
+    estimates_plot(
+        model,
+        r,
+        true,
+        eta_hat=r["eta_hat"],
+        scale=180 / math.pi,
+        unit="deg",
+        input_unit="N m",
+        title=f"diagnosis of {Path(path).name} ({method.upper()})",
+    ).savefig(out / "estimates.png", dpi=100)
+    if true is not None:
+        fa_active = (true["eta"] != 1.0) | (true["fa"] != 0.0)
+        fs_active = true["fs"] != 0.0
+        active = np.concatenate([fa_active, fs_active], axis=1)
+        # the metrics of a reproduced run: the same evaluation, on the file's truth
+        result["metrics"] = evaluate(
+            {**r, **true, "fa_active": fa_active, "fs_active": fs_active}, det, model
+        )
+    else:
+        active = np.zeros_like(det.alarm)
+    event_timeline_plot(
+        r["t"], {method.upper(): det.alarm}, active, names, title=f"alarms: {Path(path).name}"
+    ).savefig(out / "events.png", dpi=100)
+    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "report.md").write_text(
+        _report(path, tel, result, model_info, plan, threshold, names, step, markdown_table)
+        + "".join(f"![{f}]({f})\n" for f in figures)
+    )
+    return result
+
+
+def _model_paragraph(info: dict) -> str:
+    if info["wheel_speeds"]:
+        text = (
+            "The file has the wheel speeds (up to "
+            f"{info['wheel_speed_max_rpm']:.0f} rpm): the estimator models the body carrying "
+            "spinning wheels, their measured momentum a known input (the gyroscopic torque "
+            "omega x J_w A Omega)."
+        )
+    else:
+        text = (
+            "**The file has no wheel speeds** (`wheel_speed_1` .. `wheel_speed_4`): the "
+            "estimator models the spacecraft without wheel momentum, and the calibration "
+            "assumes a plant without it. If the wheels carry momentum, their gyroscopic "
+            "torque omega x J_w A Omega is not modelled and reads as a fault on every "
+            "wheel: on this case study's manoeuvre, with the wheels started from rest, "
+            "eta_hat of healthy wheels is off by 0.2 to 0.4 (docs/decisions.md). Record "
+            "the tachometers to diagnose such a spacecraft."
+        )
+    c = info["contraction"]
+    if c is not None:
+        text += (
+            f" The observer's gain contracts at {c['min_along_file']:.3g} 1/s or more along "
+            f"the file (designed for {c['design_rate']:g})"
+            + (
+                f"; below half of that, it was designed again along the file "
+                f"({c['redesigned_min_along_file']:.3g} 1/s)."
+                if "redesigned_min_along_file" in c
+                else "."
+            )
+        )
+    return text
+
+
+def _report(path, tel, result, info, plan, threshold, names, step, markdown_table) -> str:
+    noise = info["noise_used"]
+    lines = [
+        f"# Diagnosis of `{path}`",
+        "",
+        f"{len(tel.t)} samples every {step:g} s ({1 / step:g} Hz), "
+        f"{result['missing_samples']} missing (held); input {tel.input_kind}; "
+        f"observer {result['method'].upper()}; thresholds {result['threshold_source']}.",
+        "",
+        "Isolated (in alarm at some time): "
+        + (", ".join(result["isolated"]) if result["isolated"] else "no channel")
+        + ".",
+        "",
+        "## Events",
+        "",
+        markdown_table(
+            ["channel", "detected at (s)", "cleared at (s)", "size", "torque RMS (mN m)"],
+            [
+                [
+                    e["channel"],
+                    e["detected_at"],
+                    e["cleared_at"],
+                    e["size"],
+                    None if e["kind"] != "actuator" else 1e3 * e["torque_rms_at_detection_N_m"],
+                ]
+                for e in result["events"]
+            ],
+        ),
+        "size: median eta_hat for a wheel, the largest |fs_hat| (rad, signed) for a sensor. "
+        f"torque RMS: a wheel's commanded torque over the {DECISIONS['eta_window_s']:g} s "
+        "eta window when the alarm rose (averaged over "
+        f"{DECISIONS['eta_smooth_s']:g} s first, as eta_hat is), what its eta_hat had to go "
+        "on: a loss changes the torque by (1 - eta) times this.",
+        "",
+        "## Model and calibration",
+        "",
+        _model_paragraph(info),
+        "",
+        f"Noise {noise['attitude_rad']:.3g} rad on the attitude and {noise['rate_rad_s']:.3g} "
+        f"rad/s on the rates ({info['noise_source']}); the control loop at "
+        f"{info['control_rate_hz']:g} Hz ({info['control_rate_source']}"
+        + (
+            f": the commands are held over {info['control_period_samples']} samples"
+            if info["control_period_samples"] > 1
+            else ": they change at every sample, so the loop runs at the telemetry's rate "
+            "or faster, and the calibration takes the telemetry's"
+            if info["control_rate_source"] != "given"
+            else ""
+        )
+        + ").",
+        "",
+    ]
+    if plan is not None:
+        lines += [
+            "The thresholds were calibrated on " + plan.describe(),
+            "",
+            "Cached: the calibration was found in the calibration cache."
+            if result["calibration_cached"]
+            else "",
+        ]
+    lines += ["## Thresholds", "", markdown_table(list(names), [list(np.asarray(threshold))])]
+    if result["metrics"] is not None:
+        d = result["metrics"]["detection"]
+        lines += [
+            "## Against the recorded truth",
+            "",
+            f"{d['detected']} of {d['faults']} fault windows detected, {d['missed']} missed, "
+            f"{d['false_alarms']} false alarms.",
+            "",
+        ]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,109 @@
+r"""Spacecraft telemetry: what an operator receives, and what can be read off it.
+
+Columns (CSV, Parquet) and arrays (npz) are those of `mirrorfdi.observers.read_telemetry`
+for the model, plus the optional wheel speeds: ``wheel_speed_1`` .. ``wheel_speed_4``
+(rad/s, wheel $i$'s spin about $+a_i$ relative to the body, what its tachometer reads), or
+an array ``wheel_speed`` (N, 4) in an npz. The simulator's ``trajectory.npz`` of a plant
+with wheel momentum is read as is: its wheel states (``x[:, 6:10]``) are the speeds.
+
+From the file alone this module estimates what the calibration must match: the noise of
+each output group (`noise_level`) and the control loop's period (`control_period`).
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+#: The optional signals of spacecraft telemetry, name and width.
+WHEEL_SPEED = "wheel_speed"
+SIGNALS = {WHEEL_SPEED: 4}
+#: rad/s: no reaction wheel spins faster than about 10 000 rpm; faster readings are rpm.
+MAX_WHEEL_SPEED = 10_000 * 2 * math.pi / 60
+
+
+def rpm(speed):
+    """rad/s to revolutions per minute."""
+    return np.asarray(speed) * 60.0 / (2.0 * math.pi)
+
+
+def read(path: Path, system):
+    """`read_telemetry` with the wheel speeds (``telemetry.signals["wheel_speed"]``, absent
+    when the file has none), checked for their units."""
+    from ...observers import read_telemetry
+
+    tel = read_telemetry(path, system, signals=SIGNALS)
+    speeds = tel.signals.get(WHEEL_SPEED)
+    if speeds is None and tel.truth is not None and tel.truth["x"].shape[1:] == (10,):
+        # the simulator's trajectory.npz of the plant with wheel momentum: its wheel states
+        # are the tachometers' readings
+        speeds = tel.truth["x"][:, 6:10]
+        tel = dataclasses.replace(tel, signals={**tel.signals, WHEEL_SPEED: speeds})
+    if speeds is not None and np.nanmax(np.abs(speeds)) > MAX_WHEEL_SPEED:
+        k = int(np.nanargmax(np.abs(speeds).max(axis=1)))
+        raise ValueError(
+            f"telemetry {path}: a wheel speed of {np.nanmax(np.abs(speeds)):.6g} at t = "
+            f"{tel.t[k]:.6g} s is beyond {MAX_WHEEL_SPEED:.0f} rad/s (10 000 rpm); the wheel "
+            "speeds must be in rad/s (rpm?)."
+        )
+    return tel
+
+
+def noise_level(y: np.ndarray, groups=((0, 1, 2), (3, 4, 5))) -> tuple[float, ...]:
+    r"""The white-noise std of each group of outputs, from the file alone.
+
+    For samples $s_k + v_k$ of a smooth signal with white noise of std $\sigma$, the second
+    difference is $s''\Delta^2 + (v_{k+1} - 2v_k + v_{k-1})$, of std $\sqrt6\,\sigma$ once
+    $s''\Delta^2 \ll \sigma$ (1e-6 rad against 2.4e-4 for the case study at 100 Hz and
+    1e-4 rad of noise). The scale is the median absolute second difference over 0.6745
+    (the MAD of a normal law), so that steps, spikes and the held rows of missing samples do
+    not count; each group's value is the median of its channels' (``y`` (N, p), NaN rows
+    ignored). Noise-free data give 0 up to rounding. A closed loop that answers the noise
+    moves the body with it, which adds to the estimate of a rate: on the case study at 100
+    Hz control with 1e-4 rad/s of noise, 1.18e-4 on the roll rate and 1.05e-4 to 1.07e-4 on
+    the others (1e-4 +- 2 % on the attitude).
+    """
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y).all(axis=1)]
+    if len(y) < 3:
+        return tuple(0.0 for _ in groups)
+    d2 = y[2:] - 2.0 * y[1:-1] + y[:-2]
+    per_channel = np.median(np.abs(d2), axis=0) / 0.6745 / math.sqrt(6.0)
+    return tuple(float(np.median(per_channel[list(g)])) for g in groups)
+
+
+def control_period(u: np.ndarray) -> tuple[int, float]:
+    """The control loop's period in samples, and the share of command changes that fit it.
+
+    A loop slower than the telemetry holds its command over several samples: the period is
+    the median number of samples between changes of the command (of any wheel). A command
+    that changes at every sample gives 1 (the loop is at least as fast as the telemetry; a
+    faster one cannot be seen from it); one that never changes gives 1 with share 0.
+    """
+    u = np.asarray(u, dtype=float)
+    changed = np.flatnonzero((np.diff(u, axis=0) != 0).any(axis=1)) + 1
+    if len(changed) < 2:
+        return 1, 0.0
+    gaps = np.diff(changed)
+    period = max(1, int(np.median(gaps)))
+    return period, float(np.mean(gaps % period == 0))
+
+
+def operator_telemetry(system, trajectory, every: int) -> tuple[dict, dict]:
+    """The telemetry an operator receives from a simulated run, every ``every``-th sample:
+    the columns of `read_telemetry` (t, outputs, commanded inputs ``u_...``, and the wheel
+    speeds when the plant has them), and the truth at the same samples (t, eta, fa, fs, x)."""
+    from ...observers import signal_columns, telemetry_columns
+
+    a = trajectory.arrays()
+    pick = slice(None, None, every)
+    outputs, inputs = telemetry_columns(system)
+    columns = {"t": a["t"][pick]}
+    columns |= {c: a["y"][pick, i] for i, c in enumerate(outputs)}
+    columns |= {c: a["u_cmd"][pick, i] for i, c in enumerate(inputs)}
+    if system.wheel_momentum:
+        speeds = a["x"][pick, 6:10]
+        columns |= {c: speeds[:, i] for i, c in enumerate(signal_columns(WHEEL_SPEED, 4))}
+    truth = {k: a[k][pick] for k in ("t", "eta", "fa", "fs", "x")}
+    return columns, truth
