@@ -7,12 +7,14 @@ the reference, white noise of 1e-4 rad and rad/s, telemetry at 100 Hz written as
 operator would run it: thresholds calibrated on fault-free runs that match the file, the
 noise estimated from the file, the control rate read off it. The cases:
 
-| case | runs | target |
-| --- | --- | --- |
-| nominal, wheels from rest | 20 seeds | no alarm on any channel |
-| nominal, wheel speeds drawn in +-300 rpm | 20 seeds | no alarm on any channel |
-| Scenario A and B, both wheel-speed cases | 5 seeds each | every faulty channel detected within 3 s; no alarm on a healthy channel; eta_hat of a faulty wheel within 0.1 of the truth from onset + 5 s to the end of its window |
-| inertia +-5 %, axes tilted <= 1 deg, as above | 10 seeds | the same |
+- nominal, wheels from rest, 20 seeds: no alarm on any channel;
+- nominal, wheel speeds drawn in +-300 rpm, 20 seeds: no alarm on any channel;
+- Scenario A and B, both wheel-speed cases, 5 seeds each: every faulty channel detected
+  within 3 s, no alarm on a healthy channel, eta_hat of a faulty wheel within 0.1 of the
+  truth from onset + 5 s to the end of its window;
+- inertia +-5 %, axes tilted <= 1 deg, as above, 10 seeds: the same;
+- and what the missing speeds cost: nominal (both wheel-speed cases) and B (+-300 rpm), 5
+  seeds each, the wheel speeds left out of the file.
 
 The mismatched plants draw each principal inertia uniformly within 5 % of the model's, each
 wheel axis tilted uniformly by up to 1 deg in a random direction, and whether the wheels'
@@ -49,17 +51,21 @@ NOISE = 1e-4  # rad, rad/s
 SPIN_RPM = 300.0
 DETECT_WITHIN_S = 3.0
 ETA_WITHIN = 0.1
-#: (label, scenario, wheels, mismatch, seeds)
+#: (label, scenario, wheels, mismatch, seeds, wheel speeds in the file)
 CASES = [
-    ("nominal, wheels from rest", "nominal", "rest", False, 20),
-    ("nominal, wheels +-300 rpm", "nominal", "spin", False, 20),
-    ("A, wheels from rest", "A", "rest", False, 5),
-    ("A, wheels +-300 rpm", "A", "spin", False, 5),
-    ("B, wheels from rest", "B", "rest", False, 5),
-    ("B, wheels +-300 rpm", "B", "spin", False, 5),
-    ("nominal, mismatched plant", "nominal", "alternate", True, 10),
-    ("A, mismatched plant", "A", "alternate", True, 10),
-    ("B, mismatched plant", "B", "alternate", True, 10),
+    ("nominal, wheels from rest", "nominal", "rest", False, 20, True),
+    ("nominal, wheels +-300 rpm", "nominal", "spin", False, 20, True),
+    ("A, wheels from rest", "A", "rest", False, 5, True),
+    ("A, wheels +-300 rpm", "A", "spin", False, 5, True),
+    ("B, wheels from rest", "B", "rest", False, 5, True),
+    ("B, wheels +-300 rpm", "B", "spin", False, 5, True),
+    ("nominal, mismatched plant", "nominal", "alternate", True, 10, True),
+    ("A, mismatched plant", "A", "alternate", True, 10, True),
+    ("B, mismatched plant", "B", "alternate", True, 10, True),
+    # what the missing speeds cost: the same plants, the wheel speeds left out of the file
+    ("nominal, wheels from rest, no speeds in the file", "nominal", "rest", False, 5, False),
+    ("nominal, wheels +-300 rpm, no speeds in the file", "nominal", "spin", False, 5, False),
+    ("B, wheels +-300 rpm, no speeds in the file", "B", "spin", False, 5, False),
 ]
 
 
@@ -88,9 +94,12 @@ def plant_of(rng, mismatch: bool):
     return plant, drawn
 
 
-def make_file(folder: Path, scenario: str, wheels: str, mismatch: bool, seed: int):
+def make_file(
+    folder: Path, scenario: str, wheels: str, mismatch: bool, seed: int, speeds: bool = True
+):
     """Simulate one case and write its telemetry.csv and truth.npz, as `mirrorfdi simulate`
-    does; returns the two paths and what was drawn."""
+    does (without the wheel speeds unless ``speeds``); returns the two paths and what was
+    drawn."""
     rng = np.random.default_rng([seed, {"nominal": 0, "A": 1, "B": 2}[scenario], mismatch])
     spin = wheels == "spin" or (wheels == "alternate" and seed % 2 == 1)
     speed0 = rng.uniform(-1.0, 1.0, 4) * SPIN_RPM * 2 * math.pi / 60 if spin else np.zeros(4)
@@ -105,6 +114,8 @@ def make_file(folder: Path, scenario: str, wheels: str, mismatch: bool, seed: in
         plant=plant,
     )
     columns, truth = sc.operator_telemetry(plant, run.trajectory, 10)
+    if not speeds:
+        columns = {k: v for k, v in columns.items() if not k.startswith("wheel_speed_")}
     folder.mkdir(parents=True, exist_ok=True)
     pyarrow.csv.write_csv(pa.table(columns), folder / "telemetry.csv")
     np.savez_compressed(folder / "truth.npz", **truth)
@@ -145,11 +156,17 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--methods", default="md")
+    parser.add_argument(
+        "--wheel-decisions", default="auto", help="auto, observer or both (comma-separated)"
+    )
     parser.add_argument("--seed-offset", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="2 seeds per case")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per case")
     parser.add_argument("--cases", default=None, help="comma-separated case indices")
     args = parser.parse_args(argv)
     methods = args.methods.split(",")
+    sources = args.wheel_decisions.split(",")
+    variants = [(m, w) for m in methods for w in sources]
     cases = list(enumerate(CASES))
     if args.cases:
         keep = {int(c) for c in args.cases.split(",")}
@@ -157,28 +174,35 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results_path = args.out / "results.json"
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
-    done = {(r["case"], r["seed"], r["method"]) for r in rows}
+    done = {(r["case"], r["seed"], r["method"], r["wheel_decisions"]) for r in rows}
     cache = args.out / "calibrations"
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for index, (label, scenario, wheels, mismatch, seeds) in cases:
-            for k in range(2 if args.quick else seeds):
+        for index, (label, scenario, wheels, mismatch, seeds, speeds) in cases:
+            for k in range(2 if args.quick else args.seeds or seeds):
                 seed = args.seed_offset + k
-                todo = [m for m in methods if (label, seed, m) not in done]
+                todo = [v for v in variants if (label, seed, *v) not in done]
                 if not todo:
                     continue
                 folder = Path(tmp) / f"case{index}-{seed}"
-                csv, truth, drawn = make_file(folder, scenario, wheels, mismatch, seed)
-                for method in todo:
-                    out = folder / method
+                csv, truth, drawn = make_file(folder, scenario, wheels, mismatch, seed, speeds)
+                for method, source in todo:
+                    out = folder / f"{method}-{source}"
                     t0 = time.perf_counter()
                     result = sc.diagnose(
-                        csv, out, method=method, truth=truth, calibration_cache=cache
+                        csv,
+                        out,
+                        method=method,
+                        truth=truth,
+                        calibration_cache=cache,
+                        wheel_decisions=source,
                     )
                     row = {
                         "case": label,
                         "seed": seed,
                         "method": method,
+                        "wheel_decisions": source,
+                        "wheel_decisions_used": result["model"]["wheel_decisions"],
                         "drawn": drawn,
                         "wall_s": time.perf_counter() - t0,
                         "calibration_cached": result["calibration_cached"],
@@ -189,32 +213,41 @@ def main(argv=None) -> int:
                     results_path.write_text(json.dumps(rows, indent=1) + "\n")
                     print(
                         f"[{time.perf_counter() - start:6.0f} s] {label} seed {seed} "
-                        f"{method}: met {row['met']}, false alarms {row['false_alarms']} "
+                        f"{method}/{source}: met {row['met']}, false alarms {row['false_alarms']} "
                         f"{row['alarmed']}, delay {row['max_delay_s']}, eta "
                         f"{ {k: round(v, 3) for k, v in row['eta_max_error'].items()} }",
                         flush=True,
                     )
-    print(table(rows, methods))
+    print(table(rows, variants))
     return 0
 
 
-def table(rows: list[dict], methods) -> str:
-    """The Markdown table of docs/decisions.md: per case and method, the runs meeting every
-    target, the false alarms, the largest delay and the largest eta error."""
+def table(rows: list[dict], variants) -> str:
+    """The Markdown table of docs/decisions.md: per case, method and what the wheel
+    decisions rested on, the runs meeting every target, the false alarms (and the runs with
+    any), the largest detection delay and the largest eta error in the target's span."""
     lines = [
-        "| case | method | runs met | false alarms (runs) | largest delay (s) | largest eta error |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| case | method | wheel decisions | runs met | false alarms (runs) | "
+        "largest delay (s) | largest eta error |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for label, *_ in CASES:
-        for method in methods:
-            mine = [r for r in rows if r["case"] == label and r["method"] == method]
+        for method, source in variants:
+            mine = [
+                r
+                for r in rows
+                if r["case"] == label and r["method"] == method and r["wheel_decisions"] == source
+            ]
             if not mine:
                 continue
+            used = sorted({r["wheel_decisions_used"] for r in mine})
             delays = [r["max_delay_s"] for r in mine if r["max_delay_s"] is not None]
             errors = [e for r in mine for e in r["eta_max_error"].values()]
+            false = sum(r["false_alarms"] for r in mine)
             lines.append(
-                f"| {label} | {method.upper()} | {sum(r['met'] for r in mine)} / {len(mine)} | "
-                f"{sum(r['false_alarms'] for r in mine)} ({sum(r['false_alarms'] > 0 for r in mine)}) | "
+                f"| {label} | {method.upper()} | {', '.join(used)} | "
+                f"{sum(r['met'] for r in mine)} / {len(mine)} | "
+                f"{false} ({sum(r['false_alarms'] > 0 for r in mine)}) | "
                 + (f"{max(delays):.2f}" if delays else "–")
                 + " | "
                 + (f"{max(errors):.3f}" if errors else "–")

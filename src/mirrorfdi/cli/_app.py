@@ -664,6 +664,11 @@ class Method(enum.StrEnum):
     ukf = "ukf"
 
 
+class WheelDecisions(enum.StrEnum):
+    auto = "auto"
+    observer = "observer"
+
+
 @app.command()
 def diagnose(
     file: Path = typer.Argument(
@@ -701,6 +706,11 @@ def diagnose(
         callback=_output_folder,
         help="Folder where calibrations are kept and reused by files that match the same way.",
     ),
+    wheel_decisions: WheelDecisions = typer.Option(
+        WheelDecisions.auto,
+        help="auto: the wheel decisions rest on the tachometers' torque balance when the "
+        "file has wheel speeds; observer: always on the estimator.",
+    ),
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
     ),
@@ -720,6 +730,7 @@ def diagnose(
             control_rate=control_rate,
             truth=truth,
             calibration_cache=calibration_cache,
+            wheel_decisions=wheel_decisions.value,
             trained=trained,
             progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
         )

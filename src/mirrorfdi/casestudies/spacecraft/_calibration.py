@@ -55,6 +55,8 @@ class CalibrationPlan:
     inertia_fraction: float = PLANT_TOLERANCE["inertia_fraction"]
     axis_tilt_deg: float = PLANT_TOLERANCE["axis_tilt_deg"]
     attitude_offset_rad: float = PLANT_TOLERANCE["attitude_offset_rad"]
+    #: the plant's differences at their bounds (True) or uniform within them
+    at_bounds: bool = True
 
     @property
     def horizon(self) -> float:
@@ -111,16 +113,17 @@ def calibration_run(plan: CalibrationPlan, i: int):
     )
 
     rng = np.random.default_rng([plan.seed, i])
-    scale = 1.0 + plan.inertia_fraction * rng.choice([-1.0, 1.0], 3)
+    size = rng.choice([-1.0, 1.0], 3) if plan.at_bounds else rng.uniform(-1.0, 1.0, 3)
+    scale = 1.0 + plan.inertia_fraction * size
     axes = np.asarray(wheel_axes())
     v = rng.standard_normal((3, 4))
     v -= axes * np.sum(v * axes, axis=0, keepdims=True)  # perpendicular to each axis
     v /= np.linalg.norm(v, axis=0, keepdims=True)
-    tilt = math.radians(plan.axis_tilt_deg)
+    tilt = math.radians(plan.axis_tilt_deg) * (1.0 if plan.at_bounds else rng.uniform(0, 1, 4))
     momentum = plan.wheel_speed_max is not None
     plant = Spacecraft(
         inertia=np.diag(np.asarray(INERTIA_DIAG) * scale),
-        axes=math.cos(tilt) * axes + math.sin(tilt) * v,
+        axes=np.cos(tilt) * axes + np.sin(tilt) * v,
         wheel_momentum=momentum,
         wheels_in_inertia=i % 2 == 0,
     )

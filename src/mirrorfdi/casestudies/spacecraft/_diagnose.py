@@ -33,7 +33,7 @@ from ._reproduce import (
     method_observer,
     threshold_floor,
 )
-from ._telemetry import WHEEL_SPEED, control_period, noise_level, rpm
+from ._telemetry import WHEEL_SPEED, control_period, delivered_torque, noise_level, rpm
 
 #: Calibration runs when none is asked for: the plant's differences from the model (a
 #: random direction for each) move the fault-free peaks more than the noise does.
@@ -46,6 +46,12 @@ NOISE_STEPS_PER_DECADE = 10
 #: The observer's contraction rate along the file, as a share of its design rate, below
 #: which its gain is designed again along the file's own samples.
 MIN_CONTRACTION_SHARE = 0.5
+#: What estimates.npz holds besides `SAVED_ESTIMATES` when the file has wheel speeds.
+WHEEL_SPEED_ESTIMATES = ("eta_hat_observer", "eta_hat_wheel_speed", "fa_wheel_speed")
+#: The wheel decisions rest on the tachometers only while the wheels' torque balance with
+#: the model's wheel inertia holds on the file: the healthiest wheel's median ratio of
+#: delivered to commanded torque within 10 % of 1 (`implied_wheel_inertia`).
+WHEEL_BALANCE_TOLERANCE = 0.1
 
 
 def _noise_grid(std: float) -> float:
@@ -54,6 +60,39 @@ def _noise_grid(std: float) -> float:
         return 0.0
     n = NOISE_STEPS_PER_DECADE
     return float(f"{10 ** (round(n * math.log10(std)) / n):.3g}")
+
+
+def wheel_speed_effectiveness(model, t, y, u, speeds):
+    """eta_hat of each wheel from the torque its tachometer says it delivered
+    (`delivered_torque`), by the same windowed ratio as the observer's (`ETA_SETTINGS`),
+    and that torque's difference from the command, fa (N, 4). An interval that starts or
+    ends on a missing row tells nothing and is left out of the ratio."""
+    from ...decisions import effectiveness
+
+    torque = delivered_torque(model, t, y, speeds)
+    complete = np.isfinite(y).all(axis=1) & np.isfinite(u).all(axis=1)
+    complete &= np.isfinite(speeds).all(axis=1)
+    valid = (complete & np.append(complete[1:], complete[-1]))[:, None]
+    fa = np.where(valid, torque - np.nan_to_num(u), 0.0)
+    eta = effectiveness(t, np.where(valid, u, 0.0), fa, **ETA_SETTINGS)
+    return eta, fa
+
+
+def implied_wheel_inertia(t, u, eta_hat, excitation) -> float:
+    """The wheels' inertia the file's speeds imply, as a share of the model's: the largest
+    over the wheels of the median eta_hat from the tachometers where the wheel's torque RMS
+    is at the excitation gate or above, one sample a second. A fault lowers its own wheel's
+    median; the healthiest wheel reads the wheels' inertia (1 when the model's is right)."""
+    del u
+    step = max(1, round(1.0 / float(t[1] - t[0])))
+    medians = []
+    for j in range(eta_hat.shape[1]):
+        used = (excitation[::step, j] >= ETA_SETTINGS["min_excitation"]) & np.isfinite(
+            eta_hat[::step, j]
+        )
+        if used.any():
+            medians.append(float(np.median(eta_hat[::step, j][used])))
+    return max(medians) if medians else float("nan")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +104,7 @@ class _Estimator:
     trained: Path | None
     measurement_std: np.ndarray  # (6,) rad, rad/s: the Kalman filters' R
     design: object = None  # a ContractionDesign replacing the case study's, or None
+    tachometers: bool = False  # eta_hat of the wheels from their speeds, not the observer
 
     def inputs(self, u, speeds):
         return u if speeds is None else np.concatenate([u, speeds], axis=1)
@@ -105,6 +145,12 @@ class _Estimator:
         a["eta_hat"] = effectiveness(a["t"], torque, a["fa_hat"], **ETA_SETTINGS)
         # what each eta_hat had to go on: a loss changes the torque by (1 - eta) times this
         a["excitation"] = excitation(a["t"], torque, **EXCITATION_SETTINGS)
+        if speeds is not None:
+            eta, fa = wheel_speed_effectiveness(self.model, t, y, u, speeds)
+            a["eta_hat_wheel_speed"], a["fa_wheel_speed"] = eta, fa
+            a["eta_hat_observer"] = a["eta_hat"]
+            if self.tachometers:
+                a["eta_hat"] = eta
         return a
 
 
@@ -155,12 +201,22 @@ def _thresholds_from_file(path: Path, method: str, names) -> np.ndarray:
         ) from err
 
 
+def pool_wheels(peaks: np.ndarray) -> np.ndarray:
+    """The fault-free peaks (runs, 4 wheels + 3 sensors) with every wheel's replaced by the
+    largest of the run's four: over random manoeuvres and random directions of the plant's
+    differences the four wheels of the pyramid are alike, so each run gives four samples of
+    one wheel's peak, and one threshold serves them all."""
+    pooled = peaks.copy()
+    pooled[:, :4] = peaks[:, :4].max(axis=1, keepdims=True)
+    return pooled
+
+
 def _calibrate(est, plan, cache, say):
     """The `Calibration` of ``plan`` (from the cache when it holds it), and whether it was
     cached."""
     from ...decisions import dwell_peaks, fdi_statistics, thresholds_from_peaks
 
-    key = plan.key(est.method, est.trained)
+    key = plan.key(est.method + ("+tachometers" if est.tachometers else ""), est.trained)
     entry = load_cached(cache, key)
     cached = entry is not None
     if entry is None:
@@ -175,7 +231,7 @@ def _calibrate(est, plan, cache, say):
             drawn.append(what)
         entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
         save_cached(cache, key, entry)
-    peaks = np.asarray(entry["peaks"], dtype=float)
+    peaks = pool_wheels(np.asarray(entry["peaks"], dtype=float))
     calibration = thresholds_from_peaks(
         peaks,
         false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
@@ -198,6 +254,7 @@ def diagnose(
     control_rate: float | None = None,
     truth: Path | None = None,
     calibration_cache: Path | None = None,
+    wheel_decisions: str = "auto",
     trained: Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
@@ -210,7 +267,9 @@ def diagnose(
     commands unless ``control_rate`` gives it), its wheel-speed range, and a plant that
     differs from the model by `PLANT_TOLERANCE`. ``calibration_cache``: a folder where
     calibrations are kept and found again. ``truth``: a truth.npz of `mirrorfdi simulate`
-    on the file's samples, to score the diagnosis against.
+    on the file's samples, to score the diagnosis against. ``wheel_decisions``: ``"auto"``
+    bases the wheel decisions on the tachometers when the file has wheel speeds and their
+    torque balance holds, ``"observer"`` always on the estimator.
     """
     from ...metrics import markdown_table
     from ...plots import estimates_plot, event_timeline_plot
@@ -224,6 +283,10 @@ def diagnose(
         raise ValueError(f"calibration_runs must be at least 1, got {calibration_runs}.")
     if noise_std is not None and not noise_std >= 0:
         raise ValueError(f"noise_std must be >= 0 (rad, rad/s), got {noise_std!r}.")
+    if wheel_decisions not in ("auto", "observer"):
+        raise ValueError(
+            f"unknown wheel_decisions {wheel_decisions!r}: expected 'auto' or 'observer'."
+        )
     if control_rate is not None and not control_rate > 0:
         raise ValueError(f"control_rate must be positive (Hz), got {control_rate!r}.")
     if Path(path).name == "truth.npz":
@@ -295,6 +358,12 @@ def diagnose(
     out.mkdir(parents=True, exist_ok=True)
     say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
     r = est.observe(tel.t, tel.y, tel.u, speeds)
+    balance = None
+    if speeds is not None:
+        balance = implied_wheel_inertia(tel.t, tel.u, r["eta_hat_wheel_speed"], r["excitation"])
+        if wheel_decisions == "auto" and abs(balance - 1.0) <= WHEEL_BALANCE_TOLERANCE:
+            est = dataclasses.replace(est, tachometers=True)
+            r["eta_hat"] = r["eta_hat_wheel_speed"]
     plan = None
     calibration = None
     cached = False
@@ -315,7 +384,8 @@ def diagnose(
         threshold = calibration.threshold
         threshold_source = f"calibrated on {calibration_runs} fault-free runs that match the file"
     det = decide(r, threshold, model)
-    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
+    saved = SAVED_ESTIMATES + tuple(k for k in WHEEL_SPEED_ESTIMATES if k in r)
+    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in saved})
     wheels = list(model.actuator_fault_names)
 
     def event_json(e):
@@ -338,6 +408,9 @@ def diagnose(
         "control_rate_hz": 1.0 / (control_every * DT),
         "control_rate_source": "given" if control_rate is not None else "read off the commands",
         "contraction": contraction,
+        "wheel_decisions": "wheel speeds" if est.tachometers else "observer",
+        "wheel_decisions_asked": wheel_decisions,
+        "wheel_torque_balance": balance,
     }
     result = {
         "telemetry": str(path),
@@ -397,8 +470,33 @@ def _model_paragraph(info: dict) -> str:
             "The file has the wheel speeds (up to "
             f"{info['wheel_speed_max_rpm']:.0f} rpm): the estimator models the body carrying "
             "spinning wheels, their measured momentum a known input (the gyroscopic torque "
-            "omega x J_w A Omega)."
+            "omega x J_w A Omega). "
         )
+        balance = info["wheel_torque_balance"]
+        if info["wheel_decisions"] == "wheel speeds":
+            text += (
+                "The wheel decisions rest on the torque each wheel delivered, read off its "
+                "tachometer and the body's rates (its axial momentum changes by that torque "
+                "alone: tau_i = -J_w (dOmega_i + a_i . domega) / dt), which the body's inertia "
+                "does not enter; the observer's own eta_hat is `eta_hat_observer` in "
+                f"estimates.npz. The wheels' torque balance holds (ratio {balance:.3g} on the "
+                "healthiest wheel, against 1)."
+            )
+        elif info["wheel_decisions_asked"] == "observer":
+            text += (
+                "The wheel decisions rest on the estimator's eta_hat, as asked "
+                f"(`--wheel-decisions observer`; the tachometers' torque balance: ratio "
+                f"{balance:.3g} on the healthiest wheel)."
+            )
+        else:
+            text += (
+                "**The wheels' torque balance does not hold** with the model's wheel inertia "
+                f"(J_w = 0.01 kg m^2): the healthiest wheel delivers {balance:.3g} times its "
+                "command by its tachometer, beyond the "
+                f"{WHEEL_BALANCE_TOLERANCE:.0%} tolerance, so the wheel speeds are in other "
+                "units or the wheels' inertia differs; the wheel decisions rest on the "
+                "observer's eta_hat."
+            )
     else:
         text = (
             "**The file has no wheel speeds** (`wheel_speed_1` .. `wheel_speed_4`): the "

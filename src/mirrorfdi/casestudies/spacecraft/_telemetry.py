@@ -107,3 +107,26 @@ def operator_telemetry(system, trajectory, every: int) -> tuple[dict, dict]:
         columns |= {c: speeds[:, i] for i, c in enumerate(signal_columns(WHEEL_SPEED, 4))}
     truth = {k: a[k][pick] for k in ("t", "eta", "fa", "fs", "x")}
     return columns, truth
+
+
+def delivered_torque(system, t: np.ndarray, y: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+    r"""The torque (N m) each wheel delivered to the body over each sample interval, read
+    off its tachometer: (N, 4), row $k$ the interval from $t_k$ (the last row repeats the
+    one before).
+
+    Wheel $i$'s spin obeys $J_w(\dot\Omega_i + a_i^T\dot\omega) = -\tau_i$, $\tau_i$ the
+    torque it delivers along $+a_i$: whatever its motor, its friction or a fault do, its
+    axial momentum changes by that alone. Over $[t_k, t_{k+1})$,
+    $\tau_i = -J_w(\Delta\Omega_i + a_i^T\Delta\omega)/\Delta$ with $\omega = B(\theta)
+    \dot\theta$ from the measured attitude and rates (``y`` (N, 6)): exact for a torque
+    held over the interval (a zero-order hold at the telemetry's rate or slower), its mean
+    otherwise. The body's inertia does not enter; the wheels' does, and their axes only
+    through the small $a_i^T\Delta\omega$.
+    """
+    import jax
+
+    y, speeds = np.asarray(y, dtype=float), np.asarray(speeds, dtype=float)
+    omega = np.asarray(jax.vmap(system.body_rates)(y[:, :6]))
+    spin = np.diff(speeds, axis=0) + np.diff(omega, axis=0) @ np.asarray(system.axes)
+    torque = -float(system.wheel_inertia) * spin / np.diff(np.asarray(t, dtype=float))[:, None]
+    return np.vstack([torque, torque[-1:]])
