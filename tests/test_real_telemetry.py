@@ -90,6 +90,21 @@ def test_wheel_speeds_that_do_not_fit_are_refused_by_name(spinning, tmp_path):
     gap["wheel_speed_2"][100:110] = np.nan  # a missing reading is a missing sample, held
     tel = sct.read(write("e.csv", gap), system)
     assert tel.missing.sum() == 10 and tel.missing[100:110].all()
+    inf = dict(columns, wheel_speed_4=columns["wheel_speed_4"].copy())
+    inf["wheel_speed_4"][50] = np.inf
+    with pytest.raises(ValueError, match=r"wheel_speed holds inf \(wheel_speed_4 at t = 0.5 s\); "
+                       "a missing sample is an empty cell or NaN, not infinity"):  # fmt: skip
+        sct.read(write("f.csv", inf), system)
+    with pytest.raises(ValueError, match="yaw_rate holds no value at all"):
+        sct.read(write("g.csv", dict(columns, yaw_rate=np.full(len(columns["t"]), np.nan))), system)
+    # spaces around a header's names are an export's: read as the names
+    pyarrow.csv.write_csv(pa.table(columns), tmp_path / "h.csv")
+    text = (tmp_path / "h.csv").read_text()
+    (tmp_path / "h.csv").write_text(text.replace('"roll"', '" roll"', 1))
+    np.testing.assert_array_equal(sct.read(tmp_path / "h.csv", system).y[:, 0], columns["roll"])
+    (tmp_path / "i.csv").write_text(text.replace(",", ";"))
+    with pytest.raises(ValueError, match="are they separated by commas"):
+        sct.read(tmp_path / "i.csv", system)
 
 
 def test_noise_level_and_control_period_are_read_off_the_samples():
@@ -153,6 +168,7 @@ def test_every_file_the_simulator_writes_is_diagnosed(tmp_path):
     ):
         d = _diagnose(sim / name, tmp_path / name, *options)
         assert d["model"]["wheel_speeds"], name
+        assert d["model"]["wheel_decisions"] == "wheel speeds", name
         assert d["model"]["control_rate_hz"] == pytest.approx(100.0), name
         # the rate noise was twice the attitude's, and is read as such (+- 20 %)
         noise = d["model"]["noise_estimated"]
@@ -160,6 +176,19 @@ def test_every_file_the_simulator_writes_is_diagnosed(tmp_path):
         assert d["isolated"] == ["wheel 3"], (name, d["events"])
         assert 10.0 < d["first_alarm_s"] < 13.0, name
         assert d["metrics"]["detection"]["false_alarms"] == 0, name
+    # wheel speeds in other units (or wheels of another inertia) break the wheels' torque
+    # balance: the wheel decisions fall back on the estimator, and the report says why
+    table = pyarrow.csv.read_csv(sim / "telemetry.csv")
+    doubled = {c: table.column(c).to_numpy() for c in table.column_names}
+    doubled |= {c: 2 * v for c, v in doubled.items() if c.startswith("wheel_speed")}
+    pyarrow.csv.write_csv(pa.table(doubled), tmp_path / "doubled.csv")
+    d = _diagnose(tmp_path / "doubled.csv", tmp_path / "doubled", "--truth", str(sim / "truth.npz"))
+    assert d["model"]["wheel_decisions"] == "observer"
+    assert d["model"]["wheel_torque_balance"] == pytest.approx(2.0, rel=0.02)
+    assert (
+        "The wheels' torque balance does not hold"
+        in (tmp_path / "doubled" / "report.md").read_text()
+    )
     # a truth.npz is not telemetry, and the error says what to do
     result = runner.invoke(app, ["diagnose", str(sim / "truth.npz"), "--out", str(tmp_path / "x")])
     assert result.exit_code != 0 and "diagnose the telemetry.csv beside it" in cli_said(result)

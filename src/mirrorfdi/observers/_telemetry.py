@@ -155,6 +155,8 @@ def _read_table(path, system, signals):
     except Exception as err:  # pyarrow raises its own error types per format
         raise ValueError(f"cannot read telemetry {path}: {err}") from err
     outputs, inputs = telemetry_columns(system)
+    # spaces around a name are an export's, not the name's
+    table = table.rename_columns([c.strip() for c in table.column_names])
     names = table.column_names
     twice = sorted({c for c in names if names.count(c) > 1})
     if twice:
@@ -168,9 +170,12 @@ def _read_table(path, system, signals):
     found = set(names)
     absent = [c for c in ["t", *outputs, *inputs] if c not in found]
     if absent:
+        hint = ""
+        if len(names) == 1 and any(sep in names[0] for sep in ";\t|"):
+            hint = " Its one column looks like several: are they separated by commas?"
         raise ValueError(
             f"telemetry {path} lacks the columns {absent}; expected t (s), the outputs "
-            f"{outputs} and the commanded inputs {inputs}; it has {table.column_names}."
+            f"{outputs} and the commanded inputs {inputs}; it has {table.column_names}.{hint}"
         )
 
     def col(name):
@@ -274,6 +279,22 @@ def read_telemetry(
     delta = check_fixed_rate(t, f"telemetry {path}", precision)
     if precision > np.finfo(float).eps:  # stored in single precision: on the grid it meant
         t = t[0] + delta * np.arange(len(t))
+    columns = {"y": (y, system.output_names), "u": (u, system.input_names)}
+    columns |= {k: (a, signal_columns(k, a.shape[1])) for k, a in extra.items()}
+    for what, (a, labels) in columns.items():
+        infinite = np.isinf(a)
+        if infinite.any():
+            k, j = np.argwhere(infinite)[0]
+            raise ValueError(
+                f"telemetry {path}: {what} holds {a[k, j]} ({column_name(labels[j])} at t = "
+                f"{t[k]:.6g} s); a missing sample is an empty cell or NaN, not infinity."
+            )
+        empty = np.isnan(a).all(axis=0)
+        if empty.any():
+            raise ValueError(
+                f"telemetry {path}: {column_name(labels[int(np.argmax(empty))])} holds no "
+                "value at all."
+            )
     tel = Telemetry(t=t, y=y, u=u, input_kind=kind, truth=truth, path=path, signals=extra)
     missing = tel.missing
     if missing[0]:

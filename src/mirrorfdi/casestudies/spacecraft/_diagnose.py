@@ -50,7 +50,7 @@ MIN_CONTRACTION_SHARE = 0.5
 WHEEL_SPEED_ESTIMATES = ("eta_hat_observer", "eta_hat_wheel_speed", "fa_wheel_speed")
 #: The wheel decisions rest on the tachometers only while the wheels' torque balance with
 #: the model's wheel inertia holds on the file: the healthiest wheel's median ratio of
-#: delivered to commanded torque within 10 % of 1 (`implied_wheel_inertia`).
+#: delivered to commanded torque within 10 % of 1 (`wheel_torque_balance`).
 WHEEL_BALANCE_TOLERANCE = 0.1
 
 
@@ -78,11 +78,13 @@ def wheel_speed_effectiveness(model, t, y, u, speeds):
     return eta, fa
 
 
-def implied_wheel_inertia(t, u, eta_hat, excitation) -> float:
-    """The wheels' inertia the file's speeds imply, as a share of the model's: the largest
-    over the wheels of the median eta_hat from the tachometers where the wheel's torque RMS
-    is at the excitation gate or above, one sample a second. A fault lowers its own wheel's
-    median; the healthiest wheel reads the wheels' inertia (1 when the model's is right)."""
+def wheel_torque_balance(t, u, eta_hat, excitation) -> float:
+    """How well the wheels' torque balance holds on a file: the largest over the wheels of
+    the median eta_hat from the tachometers (delivered over commanded torque, with the
+    model's J_w) where the wheel's torque RMS is at the excitation gate or above, one sample
+    a second. A fault lowers its own wheel's median, so the healthiest wheel's is 1 when the
+    model's wheel inertia is the file's, J_w(model) / J_w(file) otherwise, and NaN when no
+    wheel reached the gate."""
     del u
     step = max(1, round(1.0 / float(t[1] - t[0])))
     medians = []
@@ -360,8 +362,13 @@ def diagnose(
     r = est.observe(tel.t, tel.y, tel.u, speeds)
     balance = None
     if speeds is not None:
-        balance = implied_wheel_inertia(tel.t, tel.u, r["eta_hat_wheel_speed"], r["excitation"])
-        if wheel_decisions == "auto" and abs(balance - 1.0) <= WHEEL_BALANCE_TOLERANCE:
+        balance = wheel_torque_balance(tel.t, tel.u, r["eta_hat_wheel_speed"], r["excitation"])
+        balance = balance if np.isfinite(balance) else None  # no wheel reached the gate
+        if (
+            wheel_decisions == "auto"
+            and balance is not None
+            and abs(balance - 1.0) <= WHEEL_BALANCE_TOLERANCE
+        ):
             est = dataclasses.replace(est, tachometers=True)
             r["eta_hat"] = r["eta_hat_wheel_speed"]
     plan = None
@@ -485,8 +492,13 @@ def _model_paragraph(info: dict) -> str:
         elif info["wheel_decisions_asked"] == "observer":
             text += (
                 "The wheel decisions rest on the estimator's eta_hat, as asked "
-                f"(`--wheel-decisions observer`; the tachometers' torque balance: ratio "
-                f"{balance:.3g} on the healthiest wheel)."
+                "(`--wheel-decisions observer`)."
+            )
+        elif balance is None:
+            text += (
+                "The wheels' torque balance could not be checked: no wheel's torque RMS "
+                "reached the excitation gate; the wheel decisions rest on the estimator's "
+                "eta_hat."
             )
         else:
             text += (
