@@ -14,7 +14,8 @@ noise estimated from the file, the control rate read off it. The cases:
   truth from onset + 5 s to the end of its window;
 - inertia +-5 %, axes tilted <= 1 deg, as above, 10 seeds: the same;
 - and what the missing speeds cost: nominal (both wheel-speed cases) and B (+-300 rpm), 5
-  seeds each, the wheel speeds left out of the file.
+  seeds each, the wheel speeds left out of the file; and, as a control, Scenario A on the
+  paper's own plant (no wheel momentum, control at every 1 ms step, no offset), 5 seeds.
 
 The mismatched plants draw each principal inertia uniformly within 5 % of the model's, each
 wheel axis tilted uniformly by up to 1 deg in a random direction, and whether the wheels'
@@ -66,6 +67,9 @@ CASES = [
     ("nominal, wheels from rest, no speeds in the file", "nominal", "rest", False, 5, False),
     ("nominal, wheels +-300 rpm, no speeds in the file", "nominal", "spin", False, 5, False),
     ("B, wheels +-300 rpm, no speeds in the file", "B", "spin", False, 5, False),
+    # the control: the paper's own plant (no wheel momentum, control at every 1 ms step, the
+    # start on the reference), which no wheel speeds can describe
+    ("A, the paper's plant", "A", "paper", False, 5, False),
 ]
 
 
@@ -101,6 +105,9 @@ def make_file(
     does (without the wheel speeds unless ``speeds``); returns the two paths and what was
     drawn."""
     rng = np.random.default_rng([seed, {"nominal": 0, "A": 1, "B": 2}[scenario], mismatch])
+    if wheels == "paper":
+        run = sc.run_scenario(scenario, noise_std=NOISE, seed=seed)
+        return _write(folder, run.system, run.trajectory, speeds, {})
     spin = wheels == "spin" or (wheels == "alternate" and seed % 2 == 1)
     speed0 = rng.uniform(-1.0, 1.0, 4) * SPIN_RPM * 2 * math.pi / 60 if spin else np.zeros(4)
     plant, drawn = plant_of(rng, mismatch)
@@ -113,13 +120,17 @@ def make_file(
         wheel_speed0=jnp.asarray(speed0),
         plant=plant,
     )
-    columns, truth = sc.operator_telemetry(plant, run.trajectory, 10)
+    drawn["wheel_speed0_rpm"] = (speed0 * 60 / (2 * math.pi)).round(1).tolist()
+    return _write(folder, plant, run.trajectory, speeds, drawn)
+
+
+def _write(folder, plant, trajectory, speeds, drawn):
+    columns, truth = sc.operator_telemetry(plant, trajectory, 10)
     if not speeds:
         columns = {k: v for k, v in columns.items() if not k.startswith("wheel_speed_")}
     folder.mkdir(parents=True, exist_ok=True)
     pyarrow.csv.write_csv(pa.table(columns), folder / "telemetry.csv")
     np.savez_compressed(folder / "truth.npz", **truth)
-    drawn["wheel_speed0_rpm"] = (speed0 * 60 / (2 * math.pi)).round(1).tolist()
     return folder / "telemetry.csv", folder / "truth.npz", drawn
 
 
@@ -163,6 +174,9 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="2 seeds per case")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per case")
     parser.add_argument("--cases", default=None, help="comma-separated case indices")
+    parser.add_argument(
+        "--table", action="store_true", help="only print the table of OUT/results.json"
+    )
     args = parser.parse_args(argv)
     methods = args.methods.split(",")
     sources = args.wheel_decisions.split(",")
@@ -174,6 +188,9 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results_path = args.out / "results.json"
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
+    if args.table:
+        print(table(rows, variants))
+        return 0
     done = {(r["case"], r["seed"], r["method"], r["wheel_decisions"]) for r in rows}
     cache = args.out / "calibrations"
     start = time.perf_counter()
@@ -181,7 +198,9 @@ def main(argv=None) -> int:
         for index, (label, scenario, wheels, mismatch, seeds, speeds) in cases:
             for k in range(2 if args.quick else args.seeds or seeds):
                 seed = args.seed_offset + k
-                todo = [v for v in variants if (label, seed, *v) not in done]
+                # without speeds in the file the wheel decisions can only be the observer's
+                wanted = variants if speeds else [(m, "auto") for m in methods]
+                todo = [v for v in wanted if (label, seed, *v) not in done]
                 if not todo:
                     continue
                 folder = Path(tmp) / f"case{index}-{seed}"
@@ -231,8 +250,10 @@ def table(rows: list[dict], variants) -> str:
         "largest delay (s) | largest eta error |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for label, *_ in CASES:
+    for label, *_, speeds in CASES:
         for method, source in variants:
+            if not speeds and source != "auto":
+                continue  # the same runs: without speeds only the observer can decide
             mine = [
                 r
                 for r in rows
@@ -250,7 +271,7 @@ def table(rows: list[dict], variants) -> str:
                 f"{false} ({sum(r['false_alarms'] > 0 for r in mine)}) | "
                 + (f"{max(delays):.2f}" if delays else "–")
                 + " | "
-                + (f"{max(errors):.3f}" if errors else "–")
+                + (f"{max(errors):.3g}" if errors else "–")
                 + " |"
             )
     return "\n".join(lines)
