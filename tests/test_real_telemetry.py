@@ -189,6 +189,11 @@ def test_every_file_the_simulator_writes_is_diagnosed(tmp_path):
         "The wheels' torque balance does not hold"
         in (tmp_path / "doubled" / "report.md").read_text()
     )
+    result = runner.invoke(app, ["simulate", "spacecraft", "--out", str(tmp_path / "y"),
+                                 "--wheel-speed-noise", "0.01"])  # fmt: skip
+    assert result.exit_code != 0 and "needs --wheel-momentum and --telemetry-rate" in cli_said(
+        result
+    )
     # a truth.npz is not telemetry, and the error says what to do
     result = runner.invoke(app, ["diagnose", str(sim / "truth.npz"), "--out", str(tmp_path / "x")])
     assert result.exit_code != 0 and "diagnose the telemetry.csv beside it" in cli_said(result)
@@ -237,3 +242,57 @@ def test_the_tachometers_give_the_torque_each_wheel_delivered():
     # loss to rounding
     np.testing.assert_allclose(eta[(t > 14.3) & (t < t[-1]), 2], 0.5, atol=1e-9)
     np.testing.assert_allclose(eta[(t > 5) & (t < 10), :], 1.0, atol=1e-9)
+
+
+def test_the_torque_balance_tells_noisy_tachometers_from_a_loop_faster_than_the_telemetry(
+    spinning,
+):
+    """Without noise on the tachometers and with the loop at the telemetry's rate, what the
+    torque balance leaves is the rates' noise; white noise on the speeds enters differenced
+    (lag-one correlation -1/2, std J_w sqrt 2 sigma / dt); a loop at 1 kHz under 100 Hz
+    telemetry changes the command within each sample, with independent samples."""
+    _, columns, speeds, _ = spinning
+    model = sc.Spacecraft(measured_wheel_speeds=True)
+    t = columns["t"]
+    y = np.stack([columns[c] for c in ("roll", "pitch", "yaw", "roll_rate", "pitch_rate",
+                                       "yaw_rate")], axis=1)  # fmt: skip
+    u = np.stack([columns[f"u_wheel_{i}"] for i in range(1, 5)], axis=1)
+    clean = sct.torque_balance_scatter(model, t, y, u, speeds, rate_noise=1e-4)
+    # 300 samples: the MAD of the rates' noise is within 20 % of its law's
+    assert clean["scatter"] == pytest.approx(clean["predicted"], rel=0.2)
+    assert clean["predicted"] == pytest.approx(0.01 * math.sqrt(2) * 1e-4 / 0.01)
+    rng = np.random.default_rng(1)
+    noisy = sct.torque_balance_scatter(
+        model, t, y, u, speeds + 0.01 * rng.standard_normal(speeds.shape), rate_noise=1e-4
+    )
+    assert noisy["excess"] == pytest.approx(0.01 * math.sqrt(2) * 0.01 / 0.01, rel=0.2)
+    assert noisy["lag1"] == pytest.approx(-0.5, abs=0.12)
+    fast = sc.run_scenario(
+        "nominal", horizon=3.0, noise_std=1e-4, plant=sc.Spacecraft(wheel_momentum=True),
+        save_every=10,
+    ).trajectory  # fmt: skip
+    f = sct.torque_balance_scatter(
+        model, np.asarray(fast.t), np.asarray(fast.y), np.asarray(fast.u_cmd),
+        np.asarray(fast.x)[:, 6:10], rate_noise=1e-4,
+    )  # fmt: skip
+    assert f["excess"] > 3 * f["predicted"] and f["lag1"] > -0.25
+
+
+def test_the_calibration_runs_carry_the_files_tachometer_noise():
+    from mirrorfdi.casestudies.spacecraft import _calibration as cal
+
+    plan = cal.CalibrationPlan(
+        n_samples=601, every=10, control_every=10, attitude_noise=1e-4, rate_noise=1e-4,
+        wheel_speed_max=300 * RPM, runs=1, wheel_speed_noise=0.02,
+    )  # fmt: skip
+    (t, y, u, noisy), drawn = cal.calibration_run(plan, 0)
+    (_, y0, u0, clean), _ = cal.calibration_run(
+        cal.dataclasses.replace(plan, wheel_speed_noise=0.0), 0
+    )
+    np.testing.assert_array_equal(y, y0)  # the same run otherwise
+    # 601 x 4 normal samples: the std is within 5 % of its law's
+    assert np.std(noisy - clean) == pytest.approx(0.02, rel=0.05)
+    assert len(t) == 601 and abs(np.asarray(drawn["inertia_scale"]) - 1).max() == pytest.approx(
+        0.05
+    )
+    assert "(0.02 rad/s on the wheel speeds)" in plan.describe()

@@ -115,6 +115,11 @@ def simulate(
         callback=_positive,
         help="Also write telemetry.csv (the diagnose columns) and truth.npz at this rate (Hz).",
     ),
+    wheel_speed_noise: float = typer.Option(
+        0.0,
+        min=0.0,
+        help="White noise std (rad/s) on the wheel speeds of telemetry.csv (the tachometers).",
+    ),
 ) -> None:
     """Simulate a fault scenario in closed loop; write trajectory.npz and trajectory.png (and,
     with --telemetry-rate, telemetry.csv and truth.npz)."""
@@ -126,6 +131,11 @@ def simulate(
     from ..plots import trajectory_plot
 
     study = casestudies.get(system.value)
+    if wheel_speed_noise and not (wheel_momentum and telemetry_rate):
+        raise typer.BadParameter(
+            "--wheel-speed-noise is the noise of the wheel speeds in telemetry.csv: it needs "
+            "--wheel-momentum and --telemetry-rate."
+        )
     if wheel_speed0 is not None and not wheel_momentum:
         raise typer.BadParameter(
             "--wheel-speed0 needs --wheel-momentum: the plant without wheel momentum has no "
@@ -171,7 +181,9 @@ def simulate(
         import pyarrow as pa
         import pyarrow.csv
 
-        columns, truth = study.operator_telemetry(run.system, traj, telemetry_every)
+        columns, truth = study.operator_telemetry(
+            run.system, traj, telemetry_every, wheel_speed_noise=wheel_speed_noise, seed=seed
+        )
         pyarrow.csv.write_csv(pa.table(columns), out / "telemetry.csv")
         np.savez_compressed(out / "truth.npz", **truth)
         written += ["telemetry.csv", "truth.npz"]
@@ -204,6 +216,7 @@ def simulate(
         "control_rate_hz": control_rate if control_rate is not None else 1.0 / dt,
         "attitude_offset_rad": None if attitude_offset is None else list(attitude_offset),
         "telemetry_rate_hz": telemetry_rate,
+        "wheel_speed_noise_rad_s": wheel_speed_noise,
         "max_abs_tracking_error": dict(
             zip([run.system.state_names[i] for i in run.tracked], np.abs(error).max(0).tolist())
         ),

@@ -52,6 +52,8 @@ class CalibrationPlan:
     wheel_speed_max: float | None
     runs: int
     seed: int = 2000
+    #: rad/s: white noise on the recorded wheel speeds (the file's tachometers')
+    wheel_speed_noise: float = 0.0
     inertia_fraction: float = PLANT_TOLERANCE["inertia_fraction"]
     axis_tilt_deg: float = PLANT_TOLERANCE["axis_tilt_deg"]
     attitude_offset_rad: float = PLANT_TOLERANCE["attitude_offset_rad"]
@@ -88,7 +90,13 @@ class CalibrationPlan:
             f"{self.runs} fault-free runs of {self.horizon:g} s, recorded every "
             f"{self.every * DT:g} s, the control loop at {1 / (self.control_every * DT):g} Hz "
             f"with a zero-order hold, white noise of {self.attitude_noise:.3g} rad and "
-            f"{self.rate_noise:.3g} rad/s, {wheels}; each with a plant that differs from the "
+            f"{self.rate_noise:.3g} rad/s"
+            + (
+                f" ({self.wheel_speed_noise:.3g} rad/s on the wheel speeds)"
+                if self.wheel_speed_noise
+                else ""
+            )
+            + f", {wheels}; each with a plant that differs from the "
             f"model: every principal inertia {100 * self.inertia_fraction:g} % off (up or "
             f"down at random), every wheel axis tilted by {self.axis_tilt_deg:g} deg, and "
             "the wheels' inertia counted in the body's in every other run; a random "
@@ -148,7 +156,10 @@ def calibration_run(plan: CalibrationPlan, i: int):
         save_every=plan.every,
     )
     tr = run.trajectory
-    speeds = np.asarray(tr.x)[:, 6:10] if momentum else None
+    speeds = None
+    if momentum:
+        speeds = np.asarray(tr.x)[:, 6:10]
+        speeds = speeds + plan.wheel_speed_noise * rng.standard_normal(speeds.shape)
     drawn = {
         "inertia_scale": scale.tolist(),
         "wheels_in_inertia": i % 2 == 0,

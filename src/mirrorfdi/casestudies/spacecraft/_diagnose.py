@@ -34,7 +34,14 @@ from ._reproduce import (
     method_observer,
     threshold_floor,
 )
-from ._telemetry import WHEEL_SPEED, control_period, delivered_torque, noise_level, rpm
+from ._telemetry import (
+    WHEEL_SPEED,
+    control_period,
+    delivered_torque,
+    noise_level,
+    rpm,
+    torque_balance_scatter,
+)
 
 #: Calibration runs when none is asked for: the plant's differences from the model (a
 #: random direction for each) move the fault-free peaks more than the noise does.
@@ -47,6 +54,24 @@ NOISE_STEPS_PER_DECADE = 10
 #: The observer's contraction rate along the file, as a share of its design rate, below
 #: which its gain is designed again along the file's own samples.
 MIN_CONTRACTION_SHARE = 0.5
+#: s: a sample interval longer than this is integrated in several (the estimators' steps,
+#: `OBSERVER_DEFAULTS` ``substeps`` RK4 steps each, stay those of 100 Hz telemetry: at 20
+#: Hz with one, MD diverged on a nominal file after 9 s).
+MAX_SAMPLE_STEP = 0.01
+#: The torque balance's scatter beyond what the rates' noise explains is taken as real
+#: when above this many times that, plus 0.01 mN m (`torque_balance_scatter`); then a
+#: lag-one correlation below -0.25 (-0.5 for white noise, measured -0.49 to -0.51 with
+#: tachometer noise and 0.1 rpm steps; 0.01 to 0.06 for a 100 Hz loop in 20 Hz telemetry)
+#: makes it the tachometers' noise, and otherwise a loop faster than the telemetry.
+SCATTER_SIGNIFICANT = 2.0
+SCATTER_FLOOR = 1e-5  # N m
+NOISE_LAG1 = -0.25
+#: The tachometers decide for the wheels while their calibrated wheel threshold is at most
+#: this many times the estimator's: what the plant does beyond the calibration's
+#: differences from the model (friction, flexible modes, another inertia) enters the
+#: estimator's eta_hat but not a wheel's own torque balance. Noisy tachometers lose: with
+#: 0.1 rad/s of noise on them their threshold was 7.2 against the estimator's 0.26.
+TACHOMETER_PREFERENCE = 2.0
 #: What estimates.npz holds besides `SAVED_ESTIMATES` when the file has wheel speeds.
 WHEEL_SPEED_ESTIMATES = ("eta_hat_observer", "eta_hat_wheel_speed", "fa_wheel_speed")
 #: The wheel decisions rest on the tachometers only while the wheels' torque balance with
@@ -106,7 +131,6 @@ class _Estimator:
     trained: Path | None
     measurement_std: np.ndarray  # (6,) rad, rad/s: the Kalman filters' R
     design: object = None  # a ContractionDesign replacing the case study's, or None
-    tachometers: bool = False  # eta_hat of the wheels from their speeds, not the observer
 
     def inputs(self, u, speeds):
         return u if speeds is None else np.concatenate([u, speeds], axis=1)
@@ -134,8 +158,12 @@ class _Estimator:
 
         complete = np.isfinite(y).all(axis=1)
         obs = self.observer(y[int(np.argmax(complete))])
+        # integration steps no longer than at 100 Hz, where every setting was checked
+        substeps = max(1, math.ceil(float(t[1] - t[0]) / MAX_SAMPLE_STEP - 1e-9))
         try:
-            run = observe_telemetry(self.model, obs, t, y, self.inputs(u, speeds))
+            run = observe_telemetry(
+                self.model, obs, t, y, self.inputs(u, speeds), substeps=substeps
+            )
             run = run.raise_if_diverged()
         except DivergenceError as err:
             raise DivergenceError(
@@ -147,12 +175,10 @@ class _Estimator:
         a["eta_hat"] = effectiveness(a["t"], torque, a["fa_hat"], **ETA_SETTINGS)
         # what each eta_hat had to go on: a loss changes the torque by (1 - eta) times this
         a["excitation"] = excitation(a["t"], torque, **EXCITATION_SETTINGS)
+        a["eta_hat_observer"] = a["eta_hat"]
         if speeds is not None:
             eta, fa = wheel_speed_effectiveness(self.model, t, y, u, speeds)
             a["eta_hat_wheel_speed"], a["fa_wheel_speed"] = eta, fa
-            a["eta_hat_observer"] = a["eta_hat"]
-            if self.tachometers:
-                a["eta_hat"] = eta
         return a
 
 
@@ -213,36 +239,46 @@ def pool_wheels(peaks: np.ndarray) -> np.ndarray:
     return pooled
 
 
+#: The eta_hat each wheel statistic comes from, by the name of its wheel decisions.
+WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_speed"}
+
+
 def _calibrate(est, plan, cache, say):
-    """The `Calibration` of ``plan`` (from the cache when it holds it), and whether it was
-    cached."""
+    """The `Calibration` of each wheel source of ``plan`` ({"observer": ..., "wheel speeds":
+    ...} when the runs have wheel speeds; the sensor channels are the estimator's in both),
+    from the cache when it holds them, and whether they were cached."""
     from ...decisions import dwell_peaks, fdi_statistics, thresholds_from_peaks
 
-    key = plan.key(est.method + ("+tachometers" if est.tachometers else ""), est.trained)
+    key = plan.key(est.method, est.trained)
     entry = load_cached(cache, key)
     cached = entry is not None
     if entry is None:
-        peaks, drawn = [], []
+        peaks, drawn = {}, []
         for i in range(plan.runs):
             say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
             (t, y, u, speeds), what = calibration_run(plan, i)
             r = est.observe(t, y, u, speeds)
-            stat = fdi_statistics(r["eta_hat"], r["fs_hat"])
             arm = float(t[0]) + DECISIONS["arm_after_s"]
-            peaks.append(dwell_peaks(t, stat, dwell=DECISIONS["dwell_s"], arm_after=arm).tolist())
+            for source, name in WHEEL_SOURCES.items():
+                if name in r:
+                    stat = fdi_statistics(r[name], r["fs_hat"])
+                    peak = dwell_peaks(t, stat, dwell=DECISIONS["dwell_s"], arm_after=arm)
+                    peaks.setdefault(source, []).append(peak.tolist())
             drawn.append(what)
         entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
         save_cached(cache, key, entry)
-    peaks = pool_wheels(np.asarray(entry["peaks"], dtype=float))
-    calibration = thresholds_from_peaks(
-        peaks,
-        false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
-        margin=DECISIONS["margin"],
-        floor=threshold_floor(est.model),
-        dwell=DECISIONS["dwell_s"],
-        arm_after=DECISIONS["arm_after_s"],
-    )
-    return calibration, cached
+    calibrations = {
+        source: thresholds_from_peaks(
+            pool_wheels(np.asarray(p, dtype=float)),
+            false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
+            margin=DECISIONS["margin"],
+            floor=threshold_floor(est.model),
+            dwell=DECISIONS["dwell_s"],
+            arm_after=DECISIONS["arm_after_s"],
+        )
+        for source, p in entry["peaks"].items()
+    }
+    return calibrations, cached
 
 
 def diagnose(
@@ -335,9 +371,20 @@ def diagnose(
                 f"the control rate {control_rate:g} Hz must be a whole number of the case "
                 f"study's {DT:g} s steps."
             )
-    speed_max = None
+    speed_max, speed_noise, balance_scatter, loop = None, 0.0, None, None
     if speeds is not None:
         speed_max = WHEEL_SPEED_GRID * math.ceil(np.nanmax(np.abs(speeds)) / WHEEL_SPEED_GRID)
+        # what the torque balance's scatter says of the tachometers and of the loop
+        balance_scatter = torque_balance_scatter(model, tel.t, tel.y, tel.u, speeds, noise[1])
+        excess = balance_scatter["excess"]
+        if excess > SCATTER_SIGNIFICANT * balance_scatter["predicted"] + SCATTER_FLOOR:
+            if balance_scatter["lag1"] < NOISE_LAG1:  # white noise on the tachometers
+                speed_noise = _noise_grid(
+                    excess * step / (float(model.wheel_inertia) * math.sqrt(2.0))
+                )
+            elif period == 1 and control_rate is None:  # a command that changes within
+                loop = "faster than the telemetry"
+                control_every = 1
     est = _Estimator(
         model=model,
         method=method,
@@ -360,22 +407,22 @@ def diagnose(
     say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
     r = est.observe(tel.t, tel.y, tel.u, speeds)
     balance = None
+    tachometers = False  # may the wheel decisions rest on the wheel speeds?
     if speeds is not None:
         balance = wheel_torque_balance(tel.t, r["eta_hat_wheel_speed"], r["excitation"])
         balance = balance if np.isfinite(balance) else None  # no wheel reached the gate
-        if (
+        tachometers = (
             wheel_decisions == "auto"
             and balance is not None
             and abs(balance - 1.0) <= WHEEL_BALANCE_TOLERANCE
-        ):
-            est = dataclasses.replace(est, tachometers=True)
-            r["eta_hat"] = r["eta_hat_wheel_speed"]
+        )
     plan = None
-    calibration = None
+    calibrations = {}
     cached = False
     if thresholds is not None:
         threshold = _thresholds_from_file(thresholds, method, names)
         threshold_source = str(thresholds)
+        source = "wheel speeds" if tachometers else "observer"
     else:
         plan = CalibrationPlan(
             n_samples=len(tel.t),
@@ -385,12 +432,24 @@ def diagnose(
             rate_noise=noise_std if noise_std is not None else _noise_grid(estimated[1]),
             wheel_speed_max=speed_max,
             runs=calibration_runs,
+            wheel_speed_noise=speed_noise,
         )
-        calibration, cached = _calibrate(est, plan, calibration_cache, say)
-        threshold = calibration.threshold
+        calibrations, cached = _calibrate(est, plan, calibration_cache, say)
+        # the tachometers decide for the wheels unless the estimator tells a change of
+        # effectiveness much better (noisy tachometers)
+        source = "observer"
+        if tachometers and (
+            calibrations["wheel speeds"].threshold[0]
+            <= TACHOMETER_PREFERENCE * calibrations["observer"].threshold[0]
+        ):
+            source = "wheel speeds"
+        threshold = calibrations[source].threshold
         threshold_source = f"calibrated on {calibration_runs} fault-free runs that match the file"
+    calibration = calibrations.get(source)
+    if speeds is not None:
+        r["eta_hat"] = r[WHEEL_SOURCES[source]]
     det = decide(r, threshold, model)
-    saved = SAVED_ESTIMATES + tuple(k for k in WHEEL_SPEED_ESTIMATES if k in r)
+    saved = SAVED_ESTIMATES + (WHEEL_SPEED_ESTIMATES if speeds is not None else ())
     np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in saved})
     wheels = list(model.actuator_fault_names)
 
@@ -412,9 +471,18 @@ def diagnose(
         "control_period_samples": period,
         "control_period_fit": period_fit,
         "control_rate_hz": 1.0 / (control_every * DT),
-        "control_rate_source": "given" if control_rate is not None else "read off the commands",
+        "control_rate_source": "given"
+        if control_rate is not None
+        else "read off the wheels' torque balance"
+        if loop is not None
+        else "read off the commands",
+        "torque_balance_scatter": balance_scatter,
+        "wheel_speed_noise_rad_s": speed_noise,
         "contraction": contraction,
-        "wheel_decisions": "wheel speeds" if est.tachometers else "observer",
+        "wheel_decisions": source,
+        "wheel_thresholds": {
+            k: float(c.threshold[0]) for k, c in calibrations.items()
+        },  # one for the four wheels
         "wheel_decisions_asked": wheel_decisions,
         "wheel_torque_balance": balance,
         "wheel_balance_tolerance": WHEEL_BALANCE_TOLERANCE,

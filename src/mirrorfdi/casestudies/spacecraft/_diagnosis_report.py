@@ -21,7 +21,7 @@ def _model_paragraph(info: dict) -> str:
                 "alone: tau_i = -J_w (dOmega_i + a_i . domega) / dt), which the body's inertia "
                 "does not enter; the observer's own eta_hat is `eta_hat_observer` in "
                 f"estimates.npz. The wheels' torque balance holds (ratio {balance:.3g} on the "
-                "healthiest wheel, against 1)."
+                "healthiest wheel, against 1)" + _thresholds_compared(info) + "."
             )
         elif info["wheel_decisions_asked"] == "observer":
             text += (
@@ -33,6 +33,14 @@ def _model_paragraph(info: dict) -> str:
                 "The wheels' torque balance could not be checked: no wheel's torque RMS "
                 "reached the excitation gate; the wheel decisions rest on the estimator's "
                 "eta_hat."
+            )
+        elif abs(balance - 1.0) <= info["wheel_balance_tolerance"]:
+            text += (
+                "The wheels' torque balance holds (ratio "
+                f"{balance:.3g} on the healthiest wheel), but the tachometers tell a change of "
+                "effectiveness much less well than the estimator here (noisy wheel speeds)"
+                + _thresholds_compared(info)
+                + ": the wheel decisions rest on the estimator's eta_hat."
             )
         else:
             text += (
@@ -49,9 +57,9 @@ def _model_paragraph(info: dict) -> str:
             "estimator models the spacecraft without wheel momentum, and the calibration "
             "assumes a plant without it. If the wheels carry momentum, their gyroscopic "
             "torque omega x J_w A Omega is not modelled and reads as a fault on every "
-            "wheel: on this case study's manoeuvre, with the wheels started from rest, "
-            "eta_hat of healthy wheels is off by 0.2 to 0.4 (docs/decisions.md). Record "
-            "the tachometers to diagnose such a spacecraft."
+            "wheel: on this case study's plant with wheel momentum, every fault-free file "
+            "without its wheel speeds raised false alarms, 23 to 60 over 5 files "
+            "(docs/decisions.md). Record the tachometers to diagnose such a spacecraft."
         )
     c = info["contraction"]
     if c is not None:
@@ -66,6 +74,51 @@ def _model_paragraph(info: dict) -> str:
             )
         )
     return text
+
+
+def _thresholds_compared(info: dict) -> str:
+    t = info["wheel_thresholds"]
+    if "wheel speeds" not in t:
+        return ""
+    return (
+        f" (calibrated wheel threshold {t['wheel speeds']:.3g} by the tachometers, "
+        f"{t['observer']:.3g} by the estimator)"
+    )
+
+
+def _control_rate(info: dict) -> str:
+    source = info["control_rate_source"]
+    if source == "given":
+        return source
+    if source == "read off the wheels' torque balance":
+        b = info["torque_balance_scatter"]
+        return (
+            f"{source}: the commands change at every sample, and the torque each wheel "
+            f"delivered strays from them by {1e3 * b['scatter']:.3g} mN m (robust std), "
+            f"where the rates' noise explains {1e3 * b['predicted']:.3g}, with a lag-one "
+            f"correlation of {b['lag1']:.2f}, not the -0.5 of noise: the command changes "
+            "within a sample, so the loop runs faster than the telemetry, and the "
+            "calibration takes the simulator's step"
+        )
+    if info["control_period_samples"] > 1:
+        return f"{source}: the commands are held over {info['control_period_samples']} samples"
+    return (
+        f"{source}: they change at every sample, so the loop runs at the telemetry's rate or "
+        "faster, and the calibration takes the telemetry's"
+    )
+
+
+def _tachometers(info: dict) -> str:
+    if not info["wheel_speed_noise_rad_s"]:
+        return ""
+    b = info["torque_balance_scatter"]
+    return (
+        f" The wheel speeds carry noise of about {info['wheel_speed_noise_rad_s']:.3g} rad/s: "
+        f"the torque each wheel delivered strays from its command by {1e3 * b['scatter']:.3g} "
+        f"mN m (robust std) where the rates' noise explains {1e3 * b['predicted']:.3g}, with "
+        f"the lag-one correlation of differenced white noise ({b['lag1']:.2f}); the "
+        "calibration runs carry it too."
+    )
 
 
 def diagnosis_report(path, tel, result, info, plan, threshold, names, step) -> str:
@@ -112,16 +165,7 @@ def diagnosis_report(path, tel, result, info, plan, threshold, names, step) -> s
         "",
         f"Noise {noise['attitude_rad']:.3g} rad on the attitude and {noise['rate_rad_s']:.3g} "
         f"rad/s on the rates ({info['noise_source']}); the control loop at "
-        f"{info['control_rate_hz']:g} Hz ({info['control_rate_source']}"
-        + (
-            f": the commands are held over {info['control_period_samples']} samples"
-            if info["control_period_samples"] > 1
-            else ": they change at every sample, so the loop runs at the telemetry's rate "
-            "or faster, and the calibration takes the telemetry's"
-            if info["control_rate_source"] != "given"
-            else ""
-        )
-        + ").",
+        f"{info['control_rate_hz']:g} Hz ({_control_rate(info)}).{_tachometers(info)}",
         "",
     ]
     if plan is not None:

@@ -90,10 +90,13 @@ def control_period(u: np.ndarray) -> tuple[int, float]:
     return period, float(np.mean(gaps % period == 0))
 
 
-def operator_telemetry(system, trajectory, every: int) -> tuple[dict, dict]:
+def operator_telemetry(
+    system, trajectory, every: int, *, wheel_speed_noise: float = 0.0, seed: int = 0
+) -> tuple[dict, dict]:
     """The telemetry an operator receives from a simulated run, every ``every``-th sample:
     the columns of `read_telemetry` (t, outputs, commanded inputs ``u_...``, and the wheel
-    speeds when the plant has them), and the truth at the same samples (t, eta, fa, fs, x)."""
+    speeds when the plant has them, with white noise of std ``wheel_speed_noise`` rad/s
+    drawn from ``seed``), and the truth at the same samples (t, eta, fa, fs, x)."""
     from ...observers import signal_columns, telemetry_columns
 
     a = trajectory.arrays()
@@ -104,6 +107,9 @@ def operator_telemetry(system, trajectory, every: int) -> tuple[dict, dict]:
     columns |= {c: a["u_cmd"][pick, i] for i, c in enumerate(inputs)}
     if system.wheel_momentum:
         speeds = a["x"][pick, 6:10]
+        if wheel_speed_noise:
+            rng = np.random.default_rng(seed)
+            speeds = speeds + wheel_speed_noise * rng.standard_normal(speeds.shape)
         columns |= {c: speeds[:, i] for i, c in enumerate(signal_columns(WHEEL_SPEED, 4))}
     truth = {k: a[k][pick] for k in ("t", "eta", "fa", "fs", "x")}
     return columns, truth
@@ -130,3 +136,38 @@ def delivered_torque(system, t: np.ndarray, y: np.ndarray, speeds: np.ndarray) -
     spin = np.diff(speeds, axis=0) + np.diff(omega, axis=0) @ np.asarray(system.axes)
     torque = -float(system.wheel_inertia) * spin / np.diff(np.asarray(t, dtype=float))[:, None]
     return np.vstack([torque, torque[-1:]])
+
+
+def torque_balance_scatter(system, t, y, u, speeds, rate_noise: float) -> dict:
+    r"""How far the torque each wheel delivered (`delivered_torque`) strays from its command
+    sample by sample, against what the rates' noise explains.
+
+    With the loop at the telemetry's rate (the command held over each interval) a healthy
+    wheel delivers its command, and $\tau - u$ is the noise of $J_w a_i^T\Delta\omega/\Delta$
+    alone, of std ``predicted`` $= J_w\sqrt2\,\sigma_\omega/\Delta$. A faster loop (the
+    command changing within an interval) or noisy tachometers add to it. ``scatter`` is the
+    least over the wheels of the robust std of $\tau - u$ (the MAD over 0.6745: a fault
+    adds to its own wheel's only, and only part of the time), ``excess`` its part beyond
+    ``predicted`` (N m), and ``lag1`` the correlation of that wheel's $\tau - u$ with its
+    next sample: white noise $v$ on a tachometer enters as $J_w(v_{k+1} - v_k)/\Delta$, of
+    lag-one correlation -1/2, while a command that changes within the interval gives
+    nearly independent samples."""
+    torque = delivered_torque(system, t, y, speeds)[:-1]
+    residual = torque - np.asarray(u, dtype=float)[:-1]
+    residual = residual[np.isfinite(residual).all(axis=1)]
+    if len(residual) < 3:
+        return {"scatter": 0.0, "predicted": 0.0, "excess": 0.0, "lag1": 0.0}
+    centred = residual - np.median(residual, axis=0)
+    per_wheel = np.median(np.abs(centred), axis=0) / 0.6745
+    j = int(np.argmin(per_wheel))
+    scatter = float(per_wheel[j])
+    step = float(np.median(np.diff(t)))
+    predicted = float(system.wheel_inertia) * math.sqrt(2.0) * rate_noise / step
+    e = residual[:, j] - residual[:, j].mean()
+    lag1 = float(np.dot(e[1:], e[:-1]) / np.dot(e, e)) if np.dot(e, e) > 0 else 0.0
+    return {
+        "scatter": scatter,
+        "predicted": predicted,
+        "excess": math.sqrt(max(scatter**2 - predicted**2, 0.0)),
+        "lag1": lag1,
+    }
