@@ -15,7 +15,10 @@ noise estimated from the file, the control rate read off it. The cases:
 - inertia +-5 %, axes tilted <= 1 deg, as above, 10 seeds: the same;
 - and what the missing speeds cost: nominal (both wheel-speed cases) and B (+-300 rpm), 5
   seeds each, the wheel speeds left out of the file; and, as a control, Scenario A on the
-  paper's own plant (no wheel momentum, control at every 1 ms step, no offset), 5 seeds.
+  paper's own plant (no wheel momentum, control at every 1 ms step, no offset), 5 seeds;
+- beyond the targets, Scenario A at +-300 rpm, 3 seeds each: telemetry at 20 Hz (the loop
+  at 100 Hz), white noise of 0.01 and 0.1 rad/s on the tachometers, tachometers that read
+  in steps of 0.1 rpm.
 
 The mismatched plants draw each principal inertia uniformly within 5 % of the model's, each
 wheel axis tilted uniformly by up to 1 deg in a random direction, and whether the wheels'
@@ -52,7 +55,7 @@ NOISE = 1e-4  # rad, rad/s
 SPIN_RPM = 300.0
 DETECT_WITHIN_S = 3.0
 ETA_WITHIN = 0.1
-#: (label, scenario, wheels, mismatch, seeds, wheel speeds in the file)
+#: (label, scenario, wheels, mismatch, seeds, wheel speeds in the file[, telemetry options])
 CASES = [
     ("nominal, wheels from rest", "nominal", "rest", False, 20, True),
     ("nominal, wheels +-300 rpm", "nominal", "spin", False, 20, True),
@@ -70,7 +73,15 @@ CASES = [
     # the control: the paper's own plant (no wheel momentum, control at every 1 ms step, the
     # start on the reference), which no wheel speeds can describe
     ("A, the paper's plant", "A", "paper", False, 5, False),
-]
+    # beyond the targets: telemetry slower than the loop, noisy or quantised tachometers
+    ("A, +-300 rpm, telemetry at 20 Hz", "A", "spin", False, 3, True, {"every": 50}),
+    ("A, +-300 rpm, tachometer noise 0.01 rad/s", "A", "spin", False, 3, True,
+     {"speed_noise": 0.01}),
+    ("A, +-300 rpm, tachometer noise 0.1 rad/s", "A", "spin", False, 3, True,
+     {"speed_noise": 0.1}),
+    ("A, +-300 rpm, tachometers in 0.1 rpm steps", "A", "spin", False, 3, True,
+     {"step_rpm": 0.1}),
+]  # fmt: skip
 
 
 def plant_of(rng, mismatch: bool):
@@ -99,11 +110,19 @@ def plant_of(rng, mismatch: bool):
 
 
 def make_file(
-    folder: Path, scenario: str, wheels: str, mismatch: bool, seed: int, speeds: bool = True
+    folder: Path,
+    scenario: str,
+    wheels: str,
+    mismatch: bool,
+    seed: int,
+    speeds: bool = True,
+    options: dict | None = None,
 ):
     """Simulate one case and write its telemetry.csv and truth.npz, as `mirrorfdi simulate`
-    does (without the wheel speeds unless ``speeds``); returns the two paths and what was
-    drawn."""
+    does (without the wheel speeds unless ``speeds``; ``options``: ``every`` samples of 1 ms
+    between telemetry rows (10), ``speed_noise`` rad/s of white noise on the speeds,
+    ``step_rpm`` their resolution); returns the two paths and what was drawn."""
+    options = options or {}
     rng = np.random.default_rng([seed, {"nominal": 0, "A": 1, "B": 2}[scenario], mismatch])
     if wheels == "paper":
         run = sc.run_scenario(scenario, noise_std=NOISE, seed=seed)
@@ -121,11 +140,22 @@ def make_file(
         plant=plant,
     )
     drawn["wheel_speed0_rpm"] = (speed0 * 60 / (2 * math.pi)).round(1).tolist()
-    return _write(folder, plant, run.trajectory, speeds, drawn)
+    return _write(folder, plant, run.trajectory, speeds, drawn, options, seed)
 
 
-def _write(folder, plant, trajectory, speeds, drawn):
-    columns, truth = sc.operator_telemetry(plant, trajectory, 10)
+def _write(folder, plant, trajectory, speeds, drawn, options=None, seed=0):
+    options = options or {}
+    columns, truth = sc.operator_telemetry(
+        plant,
+        trajectory,
+        options.get("every", 10),
+        wheel_speed_noise=options.get("speed_noise", 0.0),
+        seed=seed,
+    )
+    if "step_rpm" in options:
+        step = options["step_rpm"] * 2 * math.pi / 60
+        for c in [c for c in columns if c.startswith("wheel_speed_")]:
+            columns[c] = step * np.round(columns[c] / step)
     if not speeds:
         columns = {k: v for k, v in columns.items() if not k.startswith("wheel_speed_")}
     folder.mkdir(parents=True, exist_ok=True)
@@ -195,7 +225,8 @@ def main(argv=None) -> int:
     cache = args.out / "calibrations"
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for index, (label, scenario, wheels, mismatch, seeds, speeds) in cases:
+        for index, (label, scenario, wheels, mismatch, seeds, speeds, *more) in cases:
+            options = more[0] if more else {}
             for k in range(2 if args.quick else args.seeds or seeds):
                 seed = args.seed_offset + k
                 # without speeds in the file the wheel decisions can only be the observer's
@@ -204,7 +235,9 @@ def main(argv=None) -> int:
                 if not todo:
                     continue
                 folder = Path(tmp) / f"case{index}-{seed}"
-                csv, truth, drawn = make_file(folder, scenario, wheels, mismatch, seed, speeds)
+                csv, truth, drawn = make_file(
+                    folder, scenario, wheels, mismatch, seed, speeds, options
+                )
                 for method, source in todo:
                     out = folder / f"{method}-{source}"
                     t0 = time.perf_counter()
@@ -250,7 +283,7 @@ def table(rows: list[dict], variants) -> str:
         "largest delay (s) | largest eta error |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for label, *_, speeds in CASES:
+    for label, _, _, _, _, speeds, *_ in CASES:
         for method, source in variants:
             if not speeds and source != "auto":
                 continue  # the same runs: without speeds only the observer can decide

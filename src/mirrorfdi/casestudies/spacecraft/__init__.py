@@ -367,6 +367,18 @@ def measurement_noise(
     return Noise(measurement_std=std, process_std=jnp.zeros(system.n_states))
 
 
+def control_steps(control_rate: float, dt: float = DT) -> int:
+    """The period of a control loop at ``control_rate`` (Hz) in steps of ``dt`` (s); a
+    `ValueError` unless it is a whole number of them."""
+    steps = round(1.0 / (control_rate * dt))
+    if steps < 1 or abs(steps * dt * control_rate - 1.0) > 1e-9:
+        raise ValueError(
+            f"the control rate {control_rate:g} Hz must be a whole number of steps of "
+            f"dt = {dt:g} s (a period of {1 / control_rate:g} s)."
+        )
+    return steps
+
+
 def run_scenario(
     name: str,
     *,
@@ -406,14 +418,7 @@ def run_scenario(
     n_steps = round(horizon / dt)
     if n_steps < 1 or abs(n_steps * dt - horizon) > 1e-9 * max(1.0, horizon):
         raise ValueError(f"horizon {horizon} s must be a whole number of steps dt = {dt} s.")
-    control_every = 1
-    if control_rate is not None:
-        control_every = round(1.0 / (control_rate * dt))
-        if control_every < 1 or abs(control_every * dt * control_rate - 1.0) > 1e-9:
-            raise ValueError(
-                f"the control rate {control_rate:g} Hz must be a whole number of steps of "
-                f"dt = {dt:g} s (a period of {1 / control_rate:g} s)."
-            )
+    control_every = 1 if control_rate is None else control_steps(control_rate, dt)
     system = Spacecraft(elevation=elevation, wheel_momentum=wheel_momentum)
     system = system if plant is None else plant
     controller = AttitudePD(Spacecraft(elevation=elevation), reference=reference)

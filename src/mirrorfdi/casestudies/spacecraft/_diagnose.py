@@ -310,7 +310,7 @@ def diagnose(
     torque balance holds, ``"observer"`` always on the estimator.
     """
     from ...plots import estimates_plot, event_timeline_plot
-    from . import DT, OBSERVER_RATE, Spacecraft
+    from . import DT, OBSERVER_RATE, Spacecraft, control_steps
     from ._telemetry import read
 
     say = progress or (lambda _msg: None)
@@ -365,12 +365,7 @@ def diagnose(
     period, period_fit = control_period(tel.u)
     control_every = every * period
     if control_rate is not None:
-        control_every = round(1.0 / (control_rate * DT))
-        if control_every < 1 or abs(control_every * DT * control_rate - 1) > 1e-9:
-            raise ValueError(
-                f"the control rate {control_rate:g} Hz must be a whole number of the case "
-                f"study's {DT:g} s steps."
-            )
+        control_every = control_steps(control_rate)
     speed_max, speed_noise, balance_scatter, loop = None, 0.0, None, None
     if speeds is not None:
         speed_max = WHEEL_SPEED_GRID * math.ceil(np.nanmax(np.abs(speeds)) / WHEEL_SPEED_GRID)
