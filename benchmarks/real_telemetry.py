@@ -27,7 +27,9 @@ rest on even seeds and drawn in +-300 rpm on odd ones. Settings were chosen on t
 ``--seed-offset 1000``; the table of docs/decisions.md is of seed offset 0, apart from them.
 
 Run: .venv/bin/python benchmarks/real_telemetry.py --out out/real [--methods md,ekf]
-[--quick] (about 20 minutes per method on 2 cores; --quick: 2 seeds per case).
+[--wheel-decisions auto,observer] [--quick] [--table] (about 20 minutes for both methods and
+both wheel decisions on 2 cores; --quick: 2 seeds per case; --table: only print the table
+of OUT/results.json; a rerun resumes where it stopped).
 """
 
 import argparse
@@ -173,20 +175,34 @@ def score(result: dict, estimates: Path, truth: Path) -> dict:
         if m["windows"]
     }
     est, tr = np.load(estimates), np.load(truth)
-    t, eta_hat, eta = est["t"], est["eta_hat"], tr["eta"]
-    eta_error = {}
-    for j in range(4):
-        lossy = eta[:, j] != 1.0
-        if lossy.any():
-            onset, end = t[lossy][0], t[lossy][-1]
-            w = (t >= onset + rep.SETTLE_S) & (t <= end)
-            eta_error[f"wheel {j + 1}"] = float(np.abs(eta_hat[w, j] - eta[w, j]).max())
+    t, eta = est["t"], tr["eta"]
+
+    def eta_errors(eta_hat):
+        out = {}
+        for j in range(4):
+            lossy = eta[:, j] != 1.0
+            if lossy.any():
+                onset, end = t[lossy][0], t[lossy][-1]
+                w = (t >= onset + rep.SETTLE_S) & (t <= end)
+                out[f"wheel {j + 1}"] = float(np.abs(eta_hat[w, j] - eta[w, j]).max())
+        return out
+
+    eta_error = eta_errors(est["eta_hat"])
     return {
         "false_alarms": det["false_alarms"],
         "alarmed": result["isolated"],
         "max_delay_s": max(delays.values(), default=None),
         "delays_s": delays,
         "eta_max_error": eta_error,
+        # both eta_hat of a file with wheel speeds, whichever the decisions rested on
+        "eta_max_error_by_source": {
+            name: eta_errors(est[key])
+            for name, key in (
+                ("observer", "eta_hat_observer"),
+                ("wheel speeds", "eta_hat_wheel_speed"),
+            )
+            if key in est.files
+        },
         "met": det["false_alarms"] == 0
         and all(d <= DETECT_WITHIN_S for d in delays.values())
         and all(e <= ETA_WITHIN for e in eta_error.values()),
@@ -276,8 +292,9 @@ def main(argv=None) -> int:
 
 def table(rows: list[dict], variants) -> str:
     """The Markdown table of docs/decisions.md: per case, method and what the wheel
-    decisions rested on, the runs meeting every target, the false alarms (and the runs with
-    any), the largest detection delay and the largest eta error in the target's span."""
+    decisions rested on (what `auto` chose, or what was asked), the runs meeting every target,
+    the false alarms (and the runs with any), the largest detection delay and the largest eta
+    error in the target's span."""
     lines = [
         "| case | method | wheel decisions | runs met | false alarms (runs) | "
         "largest delay (s) | largest eta error |",
@@ -295,6 +312,8 @@ def table(rows: list[dict], variants) -> str:
             if not mine:
                 continue
             used = sorted({r["wheel_decisions_used"] for r in mine})
+            if source != "auto":
+                used = [f"{source} (asked)"]
             delays = [r["max_delay_s"] for r in mine if r["max_delay_s"] is not None]
             errors = [e for r in mine for e in r["eta_max_error"].values()]
             false = sum(r["false_alarms"] for r in mine)
