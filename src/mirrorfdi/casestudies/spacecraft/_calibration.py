@@ -31,6 +31,8 @@ PLANT_TOLERANCE = {
 #: The manoeuvre of a run: the case study's reference with its amplitudes scaled by
 #: U[0.5, 1.5] per axis and uniform phases, as for the learned features' training data.
 REFERENCE_SCALE = (0.5, 1.5)
+#: The layout of a cached calibration: raise it when what `_diagnose` stores changes.
+CACHE_FORMAT = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,8 +59,6 @@ class CalibrationPlan:
     inertia_fraction: float = PLANT_TOLERANCE["inertia_fraction"]
     axis_tilt_deg: float = PLANT_TOLERANCE["axis_tilt_deg"]
     attitude_offset_rad: float = PLANT_TOLERANCE["attitude_offset_rad"]
-    #: the plant's differences at their bounds (True) or uniform within them
-    at_bounds: bool = True
 
     @property
     def horizon(self) -> float:
@@ -70,8 +70,14 @@ class CalibrationPlan:
         return dataclasses.asdict(self)
 
     def key(self, method: str, trained: Path | None) -> str:
-        """What names a calibration in a cache: the plan, the method and the estimators."""
-        what = {"plan": self.to_json(), "method": method, "trained": str(trained or "")}
+        """What names a calibration in a cache: the plan, the method, the estimators and the
+        layout of the cached entry (`CACHE_FORMAT`)."""
+        what = {
+            "plan": self.to_json(),
+            "method": method,
+            "trained": str(trained or ""),
+            "format": CACHE_FORMAT,
+        }
         return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:16]
 
     def describe(self) -> str:
@@ -121,17 +127,16 @@ def calibration_run(plan: CalibrationPlan, i: int):
     )
 
     rng = np.random.default_rng([plan.seed, i])
-    size = rng.choice([-1.0, 1.0], 3) if plan.at_bounds else rng.uniform(-1.0, 1.0, 3)
-    scale = 1.0 + plan.inertia_fraction * size
+    scale = 1.0 + plan.inertia_fraction * rng.choice([-1.0, 1.0], 3)
     axes = np.asarray(wheel_axes())
     v = rng.standard_normal((3, 4))
     v -= axes * np.sum(v * axes, axis=0, keepdims=True)  # perpendicular to each axis
     v /= np.linalg.norm(v, axis=0, keepdims=True)
-    tilt = math.radians(plan.axis_tilt_deg) * (1.0 if plan.at_bounds else rng.uniform(0, 1, 4))
+    tilt = math.radians(plan.axis_tilt_deg)
     momentum = plan.wheel_speed_max is not None
     plant = Spacecraft(
         inertia=np.diag(np.asarray(INERTIA_DIAG) * scale),
-        axes=np.cos(tilt) * axes + np.sin(tilt) * v,
+        axes=math.cos(tilt) * axes + math.sin(tilt) * v,
         wheel_momentum=momentum,
         wheels_in_inertia=i % 2 == 0,
     )
