@@ -8,7 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from mirrorfdi.adaptation import ElasticNet, Euclidean, dense_column_hessian, weight_rate
+from mirrorfdi.adaptation import (
+    AbstractMirrorMap,
+    ElasticNet,
+    Euclidean,
+    dense_column_hessian,
+    weight_rate,
+)
 from mirrorfdi.simulation import RK4
 
 columns = hnp.arrays(np.float64, (5, 2), elements=st.floats(-3, 3))
@@ -149,3 +155,63 @@ def test_descent_sign_converges_and_the_printed_sign_diverges(mm):
     # the linearised error dynamics: s^2 + L s + gamma L (stable) against s^2 + L s - gamma L
     assert (np.roots([1, gain, gamma * gain]).real < 0).all()
     assert (np.roots([1, gain, -gamma * gain]).real > 0).any()
+
+
+dual_params = dict(
+    alpha=st.floats(0.0, 2.0),
+    beta=st.floats(0.1, 3.0),
+    eps=st.sampled_from([0.0, 1e-8, 1e-4, 1e-2, 1.0]),
+    xi=st.floats(0.5, 5.0),
+)
+
+
+@settings(deadline=None, max_examples=80)
+@given(theta=columns, scale=st.floats(1e-6, 1e3), **dual_params)
+def test_grad_conjugate_inverts_grad_potential(theta, scale, alpha, beta, eps, xi):
+    mm = ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 3 * xi])
+    theta = scale * theta
+    w = np.asarray(mm.grad_conjugate(jnp.asarray(theta)))
+    back = np.asarray(mm.grad_potential(jnp.asarray(w)))
+    norm = np.linalg.norm(theta, axis=0)
+    for j in range(2):
+        if eps == 0 and norm[j] <= alpha:
+            # the group soft-threshold: inside the ball of radius alpha the column is zero,
+            # where the subdifferential alpha * (unit ball) holds theta
+            assert not w[:, j].any()
+        else:
+            # rounding of |theta| times a few steps' worth
+            np.testing.assert_allclose(back[:, j], theta[:, j], rtol=0, atol=1e-13 * (1 + norm[j]))
+    np.testing.assert_array_equal(np.asarray(Euclidean().grad_conjugate(jnp.asarray(theta))), theta)
+
+
+def test_grad_conjugate_against_a_root_finder_and_autodiff():
+    """An independent inverse (SciPy's root finder on grad psi) and the derivative of the
+    inverse, which for a smooth map is the inverse Hessian."""
+    from scipy.optimize import root
+
+    rng = np.random.default_rng(3)
+    for eps in (1e-4, 1e-2, 1.0):
+        mm = ElasticNet(alpha=0.7, beta=1.3, eps=eps, xi=[1.0, 2.5])
+        theta = rng.standard_normal((4, 2)) * np.array([0.5, 3.0])  # one inside, one outside
+        w = np.asarray(mm.grad_conjugate(jnp.asarray(theta)))
+        for j in range(2):
+            col = mm.grad_potential
+
+            def residual(c, j=j):
+                full = np.zeros((4, 2))
+                full[:, j] = c
+                return np.asarray(col(jnp.asarray(full)))[:, j] - theta[:, j]
+
+            sol = root(residual, theta[:, j], tol=1e-14)
+            assert sol.success
+            np.testing.assert_allclose(w[:, j], sol.x, rtol=1e-9, atol=1e-12)
+            jac = jax.jacfwd(
+                lambda c, j=j: mm.grad_conjugate(jnp.asarray(theta).at[:, j].set(c))[:, j]
+            )(jnp.asarray(theta[:, j]))
+            hessian = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))
+            np.testing.assert_allclose(
+                np.asarray(jac), np.linalg.inv(hessian), rtol=1e-8, atol=1e-10
+            )
+        # the generic Newton of the base class finds the same weights where it converges
+        generic = AbstractMirrorMap.grad_conjugate(mm, jnp.asarray(theta))
+        np.testing.assert_allclose(np.asarray(generic), w, rtol=1e-10, atol=1e-12)

@@ -14,6 +14,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 Weights = Float[Array, "n_features n_channels"]
+#: Newton steps of the generic `AbstractMirrorMap.grad_conjugate`, and of the elastic net's
+#: scalar equation, which converges from below, monotonically: to 1e-15 of |theta| in at
+#: most 17 steps over alpha in [1e-3, 1], beta xi in [0.1, 5], eps in [1e-12, 1] and
+#: |theta| in [1e-8, 1e3], the hardest next to the kink |theta| = alpha.
+NEWTON_STEPS = 40
 
 
 class AbstractMirrorMap(eqx.Module):
@@ -31,6 +36,18 @@ class AbstractMirrorMap(eqx.Module):
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         r"""Column $j$: $K_j^{-1} v_j$ with $K_j = \nabla^2_{w_j}\psi$ (the Hessian is
         block-diagonal over columns)."""
+
+    def grad_conjugate(self, theta: Weights) -> Weights:
+        r"""$\nabla\psi^*(\Theta)$: the weights $W$ with $\nabla\psi(W) = \Theta$, the map
+        from the dual (mirror) variables back to the weights. This generic form takes
+        Newton steps $W \leftarrow W - K^{-1}(\nabla\psi(W) - \Theta)$ from
+        $W = \Theta$ (`NEWTON_STEPS` of them); the maps here override it with closed
+        forms."""
+
+        def step(_, w):
+            return w - self.inverse_hessian_vector_product(w, self.grad_potential(w) - theta)
+
+        return jax.lax.fori_loop(0, NEWTON_STEPS, step, theta)
 
     def bregman_divergence(self, w_star: Weights, w: Weights) -> Float[Array, ""]:
         r"""$D_\psi(W^* \| W) = \psi(W^*) - \psi(W) - \langle \nabla\psi(W), W^* - W\rangle
@@ -55,6 +72,9 @@ class Euclidean(AbstractMirrorMap):
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         del w
         return v
+
+    def grad_conjugate(self, theta: Weights) -> Weights:
+        return theta
 
 
 class ElasticNet(AbstractMirrorMap):
@@ -95,6 +115,31 @@ class ElasticNet(AbstractMirrorMap):
 
     def grad_potential(self, w: Weights) -> Weights:
         return (self.beta * self.xi + self.alpha / self._s(w))[None, :] * w
+
+    def grad_conjugate(self, theta: Weights) -> Weights:
+        r"""Column $j$: $w_j = \rho\,\theta_j / \|\theta_j\|$, where $\rho = \|w_j\|$ solves
+        $g(\rho) = \rho\,(\beta\xi_j + \alpha/\sqrt{\rho^2 + \epsilon}) = \|\theta_j\|$.
+
+        With $\epsilon = 0$ it is the group soft-threshold
+        $\rho = \max(\|\theta_j\| - \alpha, 0) / (\beta\xi_j)$: a column whose dual
+        variable lies inside the ball of radius $\alpha$ is exactly zero. With
+        $\epsilon > 0$, $g$ is increasing and concave on $\rho \ge 0$, and the
+        soft-threshold lies below the root ($g$ there is at most $\|\theta_j\|$), so Newton's
+        steps from it increase monotonically to the root (`NEWTON_STEPS` of them)."""
+        norm = jnp.sqrt(jnp.sum(theta**2, axis=0))
+        b = self.beta * self.xi
+        rho0 = jnp.maximum(norm - self.alpha, 0.0) / b
+        smooth = self.eps > 0
+
+        def step(_, rho):
+            s = jnp.sqrt(rho**2 + self.eps)
+            s = jnp.where(s > 0, s, 1.0)  # eps = 0 keeps rho0, where s is not needed
+            g = rho * (b + self.alpha / s) - norm
+            return jnp.where(smooth, rho - g / (b + self.alpha * self.eps / s**3), rho)
+
+        rho = jax.lax.fori_loop(0, NEWTON_STEPS, step, rho0)
+        direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
+        return direction[None, :] * theta
 
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         s = self._s(w)
