@@ -13,6 +13,7 @@ from mirrorfdi.adaptation import (
     ElasticNet,
     Euclidean,
     dense_column_hessian,
+    dual_rate,
     weight_rate,
 )
 from mirrorfdi.simulation import RK4
@@ -215,3 +216,40 @@ def test_grad_conjugate_against_a_root_finder_and_autodiff():
         # the generic Newton of the base class finds the same weights where it converges
         generic = AbstractMirrorMap.grad_conjugate(mm, jnp.asarray(theta))
         np.testing.assert_allclose(np.asarray(generic), w, rtol=1e-10, atol=1e-12)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    w=columns,
+    phi=hnp.arrays(np.float64, 5, elements=st.floats(-3, 3)),
+    e=hnp.arrays(np.float64, 2, elements=st.floats(-3, 3)),
+    mask=hnp.arrays(np.bool_, (5, 2)),
+    normalised=st.booleans(),
+    **params,
+)
+def test_the_dual_law_is_the_primal_law_in_the_dual_variables(
+    w, phi, e, mask, normalised, alpha, beta, eps, xi
+):
+    """Theta = grad psi(W) moves at K(W) W': the dual rate, mapped back by the inverse
+    Hessian, is `weight_rate`, masked, leaky and normalised alike; and K v is the Hessian
+    (autodiff) times v."""
+    w = np.where(mask, w, 0.0)
+    kw = dict(gamma=np.array([1.5, 0.5]), sigma=0.2, mask=jnp.asarray(mask))
+    kw["normalisation"] = 2.0 if normalised else None
+    for mm in (ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 2 * xi]), Euclidean()):
+        args = (mm, jnp.asarray(w), jnp.asarray(phi), jnp.asarray(e))
+        dual = dual_rate(*args, **kw)
+        primal = np.asarray(weight_rate(*args, **kw))
+        back = np.asarray(mm.inverse_hessian_vector_product(jnp.asarray(w), dual))
+        scale = 1.0 + np.abs(primal).max()
+        np.testing.assert_allclose(back, primal, rtol=0, atol=1e-9 * scale)
+        assert np.all(np.asarray(dual)[~mask] == 0.0)
+        v = jnp.asarray(phi[:, None] * e[None, :])
+        for j in range(2):
+            k = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))
+            np.testing.assert_allclose(
+                np.asarray(mm.hessian_vector_product(jnp.asarray(w), v))[:, j],
+                k @ np.asarray(v)[:, j],
+                rtol=1e-10,
+                atol=1e-10,
+            )

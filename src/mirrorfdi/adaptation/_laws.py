@@ -48,3 +48,33 @@ def weight_rate(
     if normalisation is not None:
         rate = rate / (1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2)
     return rate - sigma * w
+
+
+def dual_rate(
+    mirror_map: AbstractMirrorMap,
+    w: Weights,
+    phi: Float[Array, " n_features"],
+    error: Float[Array, " n_channels"],
+    *,
+    gamma: Float[Array, " n_channels"],
+    sigma=0.0,
+    normalisation=None,
+    mask: Float[Array, "n_features n_channels"] | None = None,
+) -> Weights:
+    r"""The same law in the dual variables $\Theta = \nabla\psi(W)$:
+
+    $$\dot\Theta = \frac{P \odot \gamma\phi e^T}{1 + \|\phi\|^2/c^2} - \sigma K(W) W,$$
+
+    so that $\dot W = K^{-1}\dot\Theta$ is `weight_rate` (the leak is the primal one
+    written in the dual, $\sigma K W$: the two are one ODE in two coordinates, and the
+    ultimate-boundedness argument of docs/adaptation.md holds unchanged). ``w`` is
+    $\nabla\psi^*(\Theta)$ (`AbstractMirrorMap.grad_conjugate`). No $K^{-1}$ enters,
+    so nothing here is stiff where a weight crosses $\sqrt\epsilon$; for the elastic net
+    with $\epsilon = 0$ a column is exactly zero while $\|\theta_j\| \le \alpha$.
+    With a mask, ``w`` is zero where the mask is, and so is the rate."""
+    step = phi[:, None] * (jnp.asarray(gamma, dtype=w.dtype) * error)[None, :]
+    if mask is not None:
+        step = mask * step
+    if normalisation is not None:
+        step = step / (1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2)
+    return step - sigma * mirror_map.hessian_vector_product(w, w)

@@ -37,6 +37,11 @@ class AbstractMirrorMap(eqx.Module):
         r"""Column $j$: $K_j^{-1} v_j$ with $K_j = \nabla^2_{w_j}\psi$ (the Hessian is
         block-diagonal over columns)."""
 
+    def hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        r"""Column $j$: $K_j v_j$. This generic form differentiates `grad_potential`
+        (forward mode); the maps here override it with closed forms."""
+        return jax.jvp(self.grad_potential, (w,), (v,))[1]
+
     def grad_conjugate(self, theta: Weights) -> Weights:
         r"""$\nabla\psi^*(\Theta)$: the weights $W$ with $\nabla\psi(W) = \Theta$, the map
         from the dual (mirror) variables back to the weights. This generic form takes
@@ -70,6 +75,10 @@ class Euclidean(AbstractMirrorMap):
         return w
 
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        del w
+        return v
+
+    def hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         del w
         return v
 
@@ -140,6 +149,12 @@ class ElasticNet(AbstractMirrorMap):
         rho = jax.lax.fori_loop(0, NEWTON_STEPS, step, rho0)
         direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
         return direction[None, :] * theta
+
+    def hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        s = self._s(w)
+        a = self.beta * self.xi + self.alpha / s
+        b = self.alpha / s**3
+        return a[None, :] * v - (b * jnp.sum(w * v, axis=0))[None, :] * w
 
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         s = self._s(w)
