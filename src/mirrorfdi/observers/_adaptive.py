@@ -12,13 +12,15 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.errors import ConfigurationError, ShapeError
-from ..adaptation import AbstractMirrorMap, Euclidean, weight_rate
+from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
 
 
 class ObserverState(eqx.Module):
-    """State estimate, last-layer weights, and the time (s) from which the weights adapt."""
+    """State estimate, last-layer weights (their dual variables for a ``dual`` observer:
+    `AdaptiveObserver.weights` gives the weights), and the time (s) from which the weights
+    adapt."""
 
     x_hat: Float[Array, " n_states"]
     wa: Float[Array, "n_features_a n_actuator_faults"]
@@ -46,6 +48,11 @@ class AdaptiveObserver(AbstractObserver):
     a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
     $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
 
+    ``dual``: integrate the last layers in the dual variables $\Theta = \nabla\psi(W)$
+    (`mirrorfdi.adaptation.dual_rate`, $W = \nabla\psi^*(\Theta)$): the same law in other
+    coordinates, without the inverse Hessian that makes the primal form stiff; the state's
+    ``wa`` and ``ws`` are then $\Theta_a$, $\Theta_s$ (`weights` maps them back).
+
     ``warmup`` (s): the last layers stay at their start for that long after the first
     sample (each step whose midpoint is past it adapts), while $L$ removes the state
     estimate's initial error. A constant offset of the state estimate and a constant sensor
@@ -72,6 +79,7 @@ class AdaptiveObserver(AbstractObserver):
     sensor_mask: Float[Array, "n_features_s n_sensor_faults"] | None
     warmup: Float[Array, ""]
     substeps: int = eqx.field(static=True)
+    dual: bool = eqx.field(static=True)
 
     def __init__(
         self,
@@ -94,6 +102,7 @@ class AdaptiveObserver(AbstractObserver):
         sensor_mask=None,
         substeps: int = 1,
         warmup=0.0,
+        dual: bool = False,
     ):
         self.gain = jnp.asarray(gain, dtype=float)
         n = self.gain.shape[0]
@@ -117,6 +126,7 @@ class AdaptiveObserver(AbstractObserver):
         self.warmup = jnp.asarray(warmup, dtype=float)
         if self.warmup.shape != () or not bool(self.warmup >= 0.0):  # False for NaN too
             raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
+        self.dual = bool(dual)
 
     def init(self, system, t0) -> ObserverState:
         wa_shape = (self.actuator_features.n_features, system.n_actuator_faults)
@@ -138,18 +148,38 @@ class AdaptiveObserver(AbstractObserver):
                 raise ConfigurationError(
                     f"the prior is nonzero where {name} is 0 (a weight the mask holds at zero)."
                 )
+        wa = jnp.zeros(wa_shape) if self.wa0 is None else self.wa0
+        ws = jnp.zeros(ws_shape) if self.ws0 is None else self.ws0
+        if self.dual:
+            wa, ws = self.actuator_map.grad_potential(wa), self.sensor_map.grad_potential(ws)
         return ObserverState(
             x_hat=self.x_hat0,
-            wa=jnp.zeros(wa_shape) if self.wa0 is None else self.wa0,
-            ws=jnp.zeros(ws_shape) if self.ws0 is None else self.ws0,
+            wa=wa,
+            ws=ws,
             adapt_from=jnp.asarray(t0, dtype=float) + self.warmup,
         )
+
+    def weights(self, state: ObserverState):
+        """The last layers $(W_a, W_s)$ of ``state``: its own for the primal form,
+        $\\nabla\\psi^*$ of its dual variables for a ``dual`` observer (a run's states, with
+        a leading sample axis, too)."""
+        if not self.dual:
+            return state.wa, state.ws
+        if state.wa.ndim == 3:  # a run's states
+            return jax.vmap(self.weights)(state)
+        wa = self.actuator_map.grad_conjugate(state.wa)
+        ws = self.sensor_map.grad_conjugate(state.ws)
+        # structural zeros stay exact whatever the map's inverse rounds to
+        wa = wa if self.actuator_mask is None else self.actuator_mask * wa
+        ws = ws if self.sensor_mask is None else self.sensor_mask * ws
+        return wa, ws
 
     def estimates(self, system, state: ObserverState, u):
         """$(\\hat f_a, \\hat f_s)$ at this state and command."""
         del system
-        fa_hat = state.wa.T @ self.actuator_features(state.x_hat, u)
-        fs_hat = state.ws.T @ self.sensor_features(state.x_hat, u)
+        wa, ws = self.weights(state)
+        fa_hat = wa.T @ self.actuator_features(state.x_hat, u)
+        fs_hat = ws.T @ self.sensor_features(state.x_hat, u)
         return fa_hat, fs_hat
 
     def rates(self, system, state: ObserverState, y, u, adapt=1.0) -> ObserverState:
@@ -157,14 +187,16 @@ class AdaptiveObserver(AbstractObserver):
         last layers' rates."""
         phi_a = self.actuator_features(state.x_hat, u)
         phi_s = self.sensor_features(state.x_hat, u)
-        fa_hat, fs_hat = state.wa.T @ phi_a, state.ws.T @ phi_s
+        wa, ws = self.weights(state)
+        fa_hat, fs_hat = wa.T @ phi_a, ws.T @ phi_s
         r = y - system.output(state.x_hat, fs_hat)
         correction = self.gain @ r
         x_dot = system.dynamics(state.x_hat, u, fa_hat) + correction
         z = system.actuator_fault_map(state.x_hat).T @ (self.metric @ correction)
-        wa_dot = weight_rate(
+        law = dual_rate if self.dual else weight_rate
+        wa_dot = law(
             self.actuator_map,
-            state.wa,
+            wa,
             phi_a,
             z,
             gamma=self.gamma_a,
@@ -172,9 +204,9 @@ class AdaptiveObserver(AbstractObserver):
             normalisation=self.normalisation,
             mask=self.actuator_mask,
         )
-        ws_dot = weight_rate(
+        ws_dot = law(
             self.sensor_map,
-            state.ws,
+            ws,
             phi_s,
             system.sensor_fault_matrix().T @ r,
             gamma=self.gamma_s,

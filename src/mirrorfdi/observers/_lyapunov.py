@@ -105,8 +105,9 @@ def lyapunov_monitor(
         d = jax.vmap(lambda w: _column_divergences(mirror_map, jnp.asarray(w_star), w))(ws)
         return jnp.sum(d / gamma[None, :], axis=1)
 
-    act = weight_part(observer.actuator_map, wa_star, run.state.wa, observer.gamma_a)
-    sen = weight_part(observer.sensor_map, ws_star, run.state.ws, observer.gamma_s)
+    wa, ws = observer.weights(run.state)
+    act = weight_part(observer.actuator_map, wa_star, wa, observer.gamma_a)
+    sen = weight_part(observer.sensor_map, ws_star, ws, observer.gamma_s)
     v = np.asarray(state_part + act + sen)
     a, c, envelope = fit_envelope(run.t, v)
     return LyapunovMonitor(

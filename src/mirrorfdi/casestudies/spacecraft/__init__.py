@@ -234,6 +234,7 @@ def observer(
     *,
     trained: Path | None = None,
     design=None,
+    dual: bool = False,
     **overrides,
 ):
     r"""The case study's adaptive observer.
@@ -253,7 +254,8 @@ def observer(
     contraction design; ``design``, a `ContractionDesign`, replaces it). Starts at
     `observer_initial_state` with zero weights. On the model with measured wheel speeds
     (``Spacecraft(measured_wheel_speeds=True)``) every feature map sees the wheel torques
-    only (`OnInputs`).
+    only (`OnInputs`). ``dual``: the last layers integrated in their dual variables
+    (`AdaptiveObserver`).
     """
     import numpy as np
 
@@ -331,6 +333,7 @@ def observer(
         x_hat0=observer_initial_state(system),
         substeps=p["substeps"],
         warmup=p["warmup"],
+        dual=dual,
     )
 
 
