@@ -15,7 +15,7 @@ from helpers import LinearSystem, ModelCopy, OutputFeedback, ZeroController
 from mirrorfdi import ConfigurationError, DivergenceError, ShapeError
 from mirrorfdi.simulation import RK4, Euler, Noise, simulate
 from mirrorfdi.simulation import _simulate as simulate_module
-from mirrorfdi.systems import FaultScenario, bias, sample_scenarios, sinusoid, step
+from mirrorfdi.systems import FaultProfile, FaultScenario, bias, sample_scenarios, sinusoid, step
 
 
 def _integrate(integrator, fun, x0, t1, n):
@@ -267,6 +267,47 @@ def test_new_numeric_values_do_not_recompile(spacecraft_setup):
         key=jax.random.key(0),
     )
     assert simulate_module._TRACE_COUNT == before + 1
+
+
+def test_scenarios_of_one_structure_share_one_compiled_program(spacecraft_setup, monkeypatch):
+    sc, system, controller, x0 = spacecraft_setup
+    drawn = sample_scenarios(3, 2, 4, 3, 1.0, sc.fault_distribution())
+    scenarios = {
+        "nominal": sc.scenario("nominal"),
+        "A": sc.scenario("A"),
+        "B": sc.scenario("B"),
+        "drawn": jax.tree.map(lambda a: a[0], drawn),
+    }
+    # The uniform form is the same scenario: equal values and flags, healthy channels
+    # exactly zero, at times inside, at the edges of and outside every window.
+    t = jnp.asarray([-1e9, 0.0, 9.999, 10.0, 20.0, 35.0, 35.001, 50.0, 55.0, 1e9])
+    for scen in scenarios.values():
+        uni = scen.uniform()
+        for fn in ("eta", "bias", "fs", "actuator_active", "sensor_active"):
+            np.testing.assert_array_equal(
+                jax.vmap(getattr(uni, fn))(t), jax.vmap(getattr(scen, fn))(t), err_msg=fn
+            )
+    healthy = FaultScenario.build(4, 3, effectiveness={0: FaultProfile.healthy()})
+    assert not bool(jnp.any(jax.vmap(healthy.actuator_active)(t)))
+    np.testing.assert_array_equal(jax.vmap(healthy.eta)(t), np.ones((t.size, 4)))
+
+    def run(scen):  # 15.7 s: A's and B's faults, and all drawn ones, act
+        return simulate(system, controller, scen, x0, dt=0.1, n_steps=157).raise_if_diverged()
+
+    before = simulate_module._TRACE_COUNT
+    runs = {name: run(scen) for name, scen in scenarios.items()}
+    assert simulate_module._TRACE_COUNT == before + 1  # 157 steps of 0.1 s: new here
+    # Each run is, bit for bit, the one its scenario's own program gives.
+    with monkeypatch.context() as m:
+        m.setattr(FaultScenario, "uniform", lambda self: self)
+        for name, scen in scenarios.items():
+            own = run(scen)
+            for field in ("x", "y", "u_cmd", "eta", "fa", "fs"):
+                np.testing.assert_array_equal(
+                    getattr(runs[name], field), getattr(own, field), err_msg=f"{name} {field}"
+                )
+    assert simulate_module._TRACE_COUNT == before + 4  # nominal, A, B; drawn is uniform
+    assert not np.array_equal(runs["B"].fs, runs["nominal"].fs)
 
 
 class Unstable(LinearSystem):

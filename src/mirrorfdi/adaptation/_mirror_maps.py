@@ -123,7 +123,11 @@ class ElasticNet(AbstractMirrorMap):
         )
 
     def grad_potential(self, w: Weights) -> Weights:
-        return (self.beta * self.xi + self.alpha / self._s(w))[None, :] * w
+        """$\\nabla\\psi(W)$; with $\\epsilon = 0$ a zero column gets the subgradient 0
+        (the centre of $\\alpha$ times the unit ball), not 0/0."""
+        s = self._s(w)
+        curvature = jnp.where(s > 0, self.alpha / jnp.where(s > 0, s, 1.0), 0.0)
+        return (self.beta * self.xi + curvature)[None, :] * w
 
     def grad_conjugate(self, theta: Weights) -> Weights:
         r"""Column $j$: $w_j = \rho\,\theta_j / \|\theta_j\|$, where $\rho = \|w_j\|$ solves
@@ -134,19 +138,29 @@ class ElasticNet(AbstractMirrorMap):
         variable lies inside the ball of radius $\alpha$ is exactly zero. With
         $\epsilon > 0$, $g$ is increasing and concave on $\rho \ge 0$, and the
         soft-threshold lies below the root ($g$ there is at most $\|\theta_j\|$), so Newton's
-        steps from it increase monotonically to the root (`NEWTON_STEPS` of them)."""
+        steps from it increase monotonically to the root (until no column moves by more
+        than rounding, at most `NEWTON_STEPS`)."""
         norm = jnp.sqrt(jnp.sum(theta**2, axis=0))
         b = self.beta * self.xi
         rho0 = jnp.maximum(norm - self.alpha, 0.0) / b
         smooth = self.eps > 0
 
-        def step(_, rho):
+        def step(carry):
+            i, rho, _ = carry
             s = jnp.sqrt(rho**2 + self.eps)
             s = jnp.where(s > 0, s, 1.0)  # eps = 0 keeps rho0, where s is not needed
             g = rho * (b + self.alpha / s) - norm
-            return jnp.where(smooth, rho - g / (b + self.alpha * self.eps / s**3), rho)
+            delta = jnp.where(smooth, g / (b + self.alpha * self.eps / s**3), 0.0)
+            return i + 1, rho - delta, delta
 
-        rho = jax.lax.fori_loop(0, NEWTON_STEPS, step, rho0)
+        def unconverged(carry):
+            # Monotone from below: once no column moves by more than rounding, it has
+            # converged (most calls take a few steps; NEWTON_STEPS bounds the rest).
+            i, rho, delta = carry
+            return (i < NEWTON_STEPS) & jnp.any(jnp.abs(delta) > 1e-15 * rho)
+
+        first = step((0, rho0, None))
+        rho = jax.lax.while_loop(unconverged, step, first)[1]
         direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
         return direction[None, :] * theta
 

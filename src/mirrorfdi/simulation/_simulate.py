@@ -144,6 +144,9 @@ def simulate(
     - ``dt``: step (s). Numeric values (``dt``, ``t0``, ``blowup``, gains, fault sizes) are
       traced, so changing them does not recompile; ``n_steps`` and ``save_every`` are static.
     - ``key``: PRNG key, required with ``noise``; split once per step.
+    - ``scenario``: its fault windows and sizes are data too: scenarios whose channels all
+      hold a plain `FaultProfile` or ``None`` (healthy) share one compiled program
+      (`FaultScenario.uniform`).
     - ``control_every``: the control period in steps (static), e.g. 10 for a 100 Hz loop
       at ``dt`` = 1 ms. The plant, the observer and the record see the held command.
 
@@ -170,7 +173,7 @@ def simulate(
     return _simulate(
         system,
         controller,
-        scenario,
+        scenario.uniform(),  # nominal, A, B and random draws: one compiled program
         x0,
         dt,
         jnp.asarray(t0, dtype=float),

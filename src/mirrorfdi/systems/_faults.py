@@ -95,7 +95,9 @@ class FaultProfile(AbstractProfile):
         return inside & gate
 
     def __call__(self, t: ScalarLike) -> Scalar:
-        tau = t - self.start
+        active = self.active(t)
+        # tau = 0 outside the window keeps a window that never opens (start = inf) finite
+        tau = jnp.where(active, t - self.start, 0.0)
         safe_rise = jnp.where(self.rise > 0, self.rise, 1.0)
         ramp = jnp.where(self.rise > 0, jnp.clip(tau / safe_rise, 0.0, 1.0), 1.0)
         value = (
@@ -103,7 +105,13 @@ class FaultProfile(AbstractProfile):
             + self.rate * tau
             + self.amplitude * jnp.sin(self.angular_frequency * tau + self.phase)
         )
-        return jnp.where(self.active(t), value, 0.0)
+        return jnp.where(active, value, 0.0)
+
+    @classmethod
+    def healthy(cls) -> "FaultProfile":
+        """A profile whose window never opens: zero and inactive at every time, the same
+        pytree as a fault (what `FaultScenario.uniform` puts on a healthy channel)."""
+        return cls(start=math.inf, end=math.inf)
 
 
 class SumProfile(AbstractProfile):
@@ -271,6 +279,22 @@ class FaultScenario(eqx.Module):
     def healthy(cls, n_actuator_faults: int, n_sensor_faults: int) -> "FaultScenario":
         """No fault on any channel."""
         return cls.build(n_actuator_faults, n_sensor_faults)
+
+    def uniform(self) -> "FaultScenario":
+        """The same scenario with a `FaultProfile` on every channel (`FaultProfile.healthy`
+        where it had ``None``): equal values and flags at every time, and one pytree
+        structure for every scenario of these channel counts whose profiles are plain
+        `FaultProfile` (nominal, the case studies' scenarios, random draws), so that a
+        compiled simulation serves them all (a `SumProfile` keeps its own structure)."""
+
+        def fill(profiles):
+            return tuple(FaultProfile.healthy() if p is None else p for p in profiles)
+
+        return FaultScenario(
+            effectiveness_loss=fill(self.effectiveness_loss),
+            actuator_bias=fill(self.actuator_bias),
+            sensor=fill(self.sensor),
+        )
 
     def eta(self, t: ScalarLike) -> jax.Array:
         r"""Effectiveness $\eta(t)$, shape (n_actuator_faults,); 1 when healthy."""
