@@ -35,6 +35,10 @@ WINDOWS = (0.0, 20.5)
 # and then adapt. A whole number of samples, as the case study's: a step adapts when its
 # midpoint is past the warm-up, half a sample from any rounding.
 WARMUP = {0.0: 0.25, 20.5: 0.0}
+# The NumPy observer integrates the primal law (its weights, 8 RK4 steps per sample, the
+# case study's default before the dual form): the JAX observer is checked on the same
+# arithmetic; the dual form is checked against the primal in test_observers.py.
+PRIMAL = {"dual": False, "substeps": 8}
 
 
 def co_simulate(system, observer, t0, horizon=HORIZON):
@@ -67,7 +71,8 @@ def runs():
     out = {}
     for law in sc.LAWS:
         for t0 in WINDOWS:
-            out[law, t0] = co_simulate(system, sc.observer(system, law, warmup=WARMUP[t0]), t0)
+            observer = sc.observer(system, law, warmup=WARMUP[t0], **PRIMAL)
+            out[law, t0] = co_simulate(system, observer, t0)
     return system, out
 
 
@@ -125,7 +130,7 @@ def test_each_sample_takes_the_observers_substeps(runs):
     k = slice(0, 10)
     states = jax.tree.map(lambda a: a[k], traj.observer)
     t, y, u = traj.t[k], traj.y[k], traj.u_cmd[k]
-    o = sc.observer(system, "md")
+    o = sc.observer(system, "md", **PRIMAL)
     fields = (
         "gain metric actuator_features sensor_features actuator_map sensor_map gamma_a "
         "gamma_s sigma_a sigma_s normalisation x_hat0"
@@ -157,7 +162,7 @@ def test_numpy_observer_with_the_learned_features_reproduces_the_jax_co_simulati
     """The shipped learned features (tanh MLPs of x_hat and u, re-evaluated at every RK4
     stage) in the window where every fault is active: the same tolerance."""
     system = sc.Spacecraft()
-    observer = sc.observer(system, "md", "learned", warmup=0.0)
+    observer = sc.observer(system, "md", "learned", warmup=0.0, **PRIMAL)
     traj, (t, x, u, x_hat, wa, ws) = co_simulate(system, observer, WINDOWS[1], horizon=0.2)
     np.testing.assert_allclose(np.asarray(traj.x), x, atol=1e-13)
     assert wa.shape[1:] == (observer.actuator_features.n_features, 4)

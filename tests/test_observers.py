@@ -244,7 +244,7 @@ def test_masked_weights_stay_zero_in_the_closed_loop_and_an_all_ones_mask_change
                 lambda o: o.actuator_mask, observer, jnp.ones((5, 4)), is_leaf=lambda v: v is None
             )
         traj = _scenario_a_first_15s(system, x0, observer, save_every=500)
-        runs[name] = np.asarray(traj.observer.wa)
+        runs[name] = np.asarray(observer.weights(traj.observer)[0])
     wa = runs["masked"]
     assert np.all(wa[:, mask == 0] == 0.0)
     assert np.abs(wa[-1][mask == 1]).max() > 1e-4  # wheel 3: 2.6e-4 on its bias feature

@@ -564,10 +564,9 @@ def observe(
             "contraction_rate_per_s": design.rate,
             "achieved_rate_per_s": design.achieved_rate,
         },
-        "final_weights": {
-            "wa": np.asarray(run.state.wa[-1]).tolist(),
-            "ws": np.asarray(run.state.ws[-1]).tolist(),
-        },
+        "final_weights": dict(
+            zip(("wa", "ws"), (np.asarray(w[-1]).tolist() for w in observer.weights(run.state)))
+        ),
         "metrics": None,
         "lyapunov": None,
     }

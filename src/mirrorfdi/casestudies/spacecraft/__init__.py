@@ -80,7 +80,13 @@ OBSERVER_DEFAULTS = {
     "alpha": 1e-2,
     "beta": 1.0,
     "eps": 1e-8,
-    "substeps": 8,  # RK4 steps per 1 ms sample: resolves the stiff onset of the MD law
+    # the last layers integrated in their dual variables, 2 RK4 steps per 1 ms sample: on
+    # the 8 tuning scenarios the fewest steps whose worst error against the converged flow
+    # (0.0037 mrad in fs_hat, 5.3e-6 mN m in fa_hat) is below that of the primal law at 8
+    # sub-steps (0.017 mrad, 2.1e-4 mN m), the earlier default; 1 step: 0.05 mrad
+    # (docs/adaptation.md, benchmarks/dual_form.py)
+    "dual": True,
+    "substeps": 2,
     # s: five time constants of the contraction design, so that the weights do not learn
     # the observer's initial attitude error (a yaw offset and a yaw-sensor bias look alike)
     "warmup": 5.0 / OBSERVER_RATE,
@@ -217,10 +223,14 @@ def observer_initial_state(
     return x0.at[:3].add(jnp.asarray(OBSERVER_OFFSET))
 
 
-@functools.cache
 def observer_design(rate: float = OBSERVER_RATE):
     """The contraction design (constant M, L) of the observer at ``rate`` (1/s), imposed every
     2 s along the nominal closed loop (solved once per rate and kept)."""
+    return _observer_design(float(rate))  # one cache entry whether rate is given or not
+
+
+@functools.cache
+def _observer_design(rate: float):
     from ...observers import design_observer_gain
 
     samples = nominal_samples(sample_step=2.0)
@@ -234,7 +244,6 @@ def observer(
     *,
     trained: Path | None = None,
     design=None,
-    dual: bool = False,
     **overrides,
 ):
     r"""The case study's adaptive observer.
@@ -254,8 +263,9 @@ def observer(
     contraction design; ``design``, a `ContractionDesign`, replaces it). Starts at
     `observer_initial_state` with zero weights. On the model with measured wheel speeds
     (``Spacecraft(measured_wheel_speeds=True)``) every feature map sees the wheel torques
-    only (`OnInputs`). ``dual``: the last layers integrated in their dual variables
-    (`AdaptiveObserver`).
+    only (`OnInputs`). ``dual`` (default True): the last layers integrated in their dual
+    variables (`AdaptiveObserver`); ``dual=False, substeps=8`` is the primal law as it
+    was the default before.
     """
     import numpy as np
 
@@ -333,7 +343,7 @@ def observer(
         x_hat0=observer_initial_state(system),
         substeps=p["substeps"],
         warmup=p["warmup"],
-        dual=dual,
+        dual=p["dual"],
     )
 
 

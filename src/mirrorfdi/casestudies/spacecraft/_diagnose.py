@@ -55,9 +55,14 @@ NOISE_STEPS_PER_DECADE = 10
 #: which its gain is designed again along the file's own samples.
 MIN_CONTRACTION_SHARE = 0.5
 #: s: a sample interval longer than this is integrated in several (the estimators' steps,
-#: `OBSERVER_DEFAULTS` ``substeps`` RK4 steps each, stay those of 100 Hz telemetry: at 20
+#: `TELEMETRY_OBSERVER` ``substeps`` RK4 steps each, stay those of 100 Hz telemetry: at 20
 #: Hz with one, MD diverged on a nominal file after 9 s).
 MAX_SAMPLE_STEP = 0.01
+#: MD's and GD's integration on telemetry: the primal law, 8 RK4 steps per 10 ms sample
+#: (1.25 ms each), as every figure of benchmarks/real_telemetry.py was measured. The
+#: co-simulation's default (the dual form, 2 steps per 1 ms sample) would take 5 ms steps
+#: here, beyond what RK4 keeps stable on the sensor law's fastest mode (about 800 1/s).
+TELEMETRY_OBSERVER = {"dual": False, "substeps": 8}
 #: The torque balance's scatter beyond what the rates' noise explains is taken as real
 #: when above this many times that, plus 0.01 mN m (`torque_balance_scatter`); then a
 #: lag-one correlation below -0.25 (-0.5 for white noise, measured -0.49 to -0.51 with
@@ -131,12 +136,19 @@ class _Estimator:
     trained: Path | None
     measurement_std: np.ndarray  # (6,) rad, rad/s: the Kalman filters' R
     design: object = None  # a ContractionDesign replacing the case study's, or None
+    # the method's observer, built once (loading the learned features) for every record
+    _built: dict = dataclasses.field(default_factory=dict, init=False, compare=False, repr=False)
 
     def inputs(self, u, speeds):
         return u if speeds is None else np.concatenate([u, speeds], axis=1)
 
     def observer(self, y0):
-        obs = method_observer(self.model, self.method, self.trained)
+        if "observer" not in self._built:
+            settings = TELEMETRY_OBSERVER if self.method in ("md", "gd") else {}
+            self._built["observer"] = method_observer(
+                self.model, self.method, self.trained, **settings
+            )
+        obs = self._built["observer"]
         if self.design is not None:
             obs = eqx.tree_at(
                 lambda o: (o.gain, o.metric),

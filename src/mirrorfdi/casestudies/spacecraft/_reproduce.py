@@ -141,13 +141,18 @@ def plan(methods=METHODS, seeds=3, scenarios=("A", "B")) -> list[RunSpec]:
     return calib + runs + shared
 
 
-def method_observer(system, method: str, trained: Path | None = None, shared: bool = False):
+def method_observer(
+    system, method: str, trained: Path | None = None, shared: bool = False, **settings
+):
     """The observer of each method, with the case-study settings of every scenario
-    (``shared``: MD or GD without the own-torque prior)."""
+    (``shared``: MD or GD without the own-torque prior; ``settings`` override MD's and GD's
+    `OBSERVER_DEFAULTS`)."""
     from . import observer, observer_initial_state
 
     if method in ("md", "gd"):
-        return observer(system, method, "learned", trained=trained, own_torque_only=not shared)
+        return observer(
+            system, method, "learned", trained=trained, own_torque_only=not shared, **settings
+        )
     from ...observers import AugmentedEKF, AugmentedUKF
 
     cls = {"ekf": AugmentedEKF, "ukf": AugmentedUKF}.get(method)
