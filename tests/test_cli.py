@@ -1,6 +1,7 @@
 """The command line, run in-process as a user would call it."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -283,3 +284,25 @@ def test_bench_runs_the_checkout_benchmarks_and_refuses_a_folder_without_them(tm
     assert results["isolability"]["max_relative_difference"] < 1e-12
     with pytest.raises(ConfigurationError, match="none in .*Run it from a clone"):
         runner.invoke(app, ["bench", "--source", str(tmp_path)], catch_exceptions=False)
+
+
+def test_the_command_line_keeps_its_compilations_between_processes(tmp_path, monkeypatch):
+    """JAX's own variable names the folder when set (the test session sets it); otherwise
+    $XDG_CACHE_HOME/mirrorfdi/jax. A fresh process fills it, and a second one finds there
+    what it would compile."""
+    from mirrorfdi.cli import compilation_cache_dir
+
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "given"))
+    assert compilation_cache_dir() == tmp_path / "given"
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    cache = tmp_path / "xdg" / "mirrorfdi" / "jax"
+    assert compilation_cache_dir() == cache
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    command = [sys.executable, "-m", "mirrorfdi.cli", "simulate", "spacecraft", "--horizon"]
+    command += ["0.2", "--scenario", "A", "--out", str(tmp_path / "run")]
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    entries = set(p.name for p in cache.iterdir())
+    assert entries  # every program of the run, however small
+    subprocess.run(command, check=True, env=env, capture_output=True)
+    assert set(p.name for p in cache.iterdir()) == entries  # nothing new to compile
