@@ -99,7 +99,14 @@ def flops_per_sample(system, controller, estimator, batch: int) -> dict:
     }
 
 
+#: The primal adaptation law at 8 sub-steps per sample, the observer's default before the
+#: dual form (section ``observer_primal``, beside ``observer``).
+PRIMAL = {"dual": False, "substeps": 8}
+
+
 def estimator_for(name: str, system):
+    if name == "observer_primal":
+        return rep.method_observer(system, "md", **PRIMAL)
     return rep.method_observer(system, {"observer": "md"}.get(name, name))
 
 
@@ -139,7 +146,11 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
     flops = flops_per_sample(system, controller, estimator, 256)
     out = {
         "scenario": "B",
-        "estimator": {"observer": "md, learned features"}.get(name, name),
+        "estimator": {
+            "observer": "md, learned features, dual form",
+            "observer_primal": "md, learned features, primal law",
+        }.get(name, name),
+        "observer_steps_per_sample": int(getattr(estimator, "substeps", 1)),
         "dt_s": DT,
         "single_sim_s_per_s": single_h / single,
         "batch64_sim_s_per_s_per_run": 64 * b64_h / batch[64],

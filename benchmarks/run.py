@@ -31,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import estimators  # noqa: E402
 import numpy_observer  # noqa: E402
 import numpy_spacecraft  # noqa: E402
+from compilation import bench_compile  # noqa: E402
+from diagnose_wall import bench_diagnose  # noqa: E402
 from estimators import best_of, scenario_b  # noqa: E402
 
 import mirrorfdi  # noqa: E402
@@ -289,11 +291,16 @@ def bench_isolability(repeats: int, quick: bool) -> dict:
 SECTIONS = {
     "simulate": bench_simulate,
     "observer": bench_observer_learned,
+    "observer_primal": lambda repeats, quick: estimators.bench_estimator(
+        "observer_primal", repeats, quick
+    ),
     "observer_fixed": bench_observer,
     "ekf": lambda repeats, quick: estimators.bench_estimator("ekf", repeats, quick),
     "ukf": lambda repeats, quick: estimators.bench_estimator("ukf", repeats, quick),
     "filterpy_ukf": estimators.bench_filterpy,
     "isolability": bench_isolability,
+    "compile": bench_compile,
+    "diagnose": bench_diagnose,
 }
 
 
