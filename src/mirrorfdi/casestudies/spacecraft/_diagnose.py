@@ -58,11 +58,12 @@ MIN_CONTRACTION_SHARE = 0.5
 #: `TELEMETRY_OBSERVER` ``substeps`` RK4 steps each, stay those of 100 Hz telemetry: at 20
 #: Hz with one, MD diverged on a nominal file after 9 s).
 MAX_SAMPLE_STEP = 0.01
-#: MD's and GD's integration on telemetry: the primal law, 8 RK4 steps per 10 ms sample
-#: (1.25 ms each), as every figure of benchmarks/real_telemetry.py was measured. The
-#: co-simulation's default (the dual form, 2 steps per 1 ms sample) would take 5 ms steps
-#: here, beyond what RK4 keeps stable on the sensor law's fastest mode (about 800 1/s).
-TELEMETRY_OBSERVER = {"dual": False, "substeps": 8}
+#: MD's and GD's integration on telemetry: the dual form, 8 RK4 steps per (at most) 10 ms
+#: sample, 1.25 ms each. On 60 s of Scenario B at 100 Hz (benchmarks/telemetry_steps.py)
+#: steps of 10 and 5 ms diverge (the sensor law's fastest mode is about 800 1/s), 2.5 ms
+#: leaves 0.39 mrad in fs_hat against a 0.3125 ms integration, 1.25 ms 0.0021 mrad; the
+#: primal law at 1.25 ms, used before, 0.14 mrad and 0.35 mN m.
+TELEMETRY_OBSERVER = {"dual": True, "substeps": 8}
 #: The torque balance's scatter beyond what the rates' noise explains is taken as real
 #: when above this many times that, plus 0.01 mN m (`torque_balance_scatter`); then a
 #: lag-one correlation below -0.25 (-0.5 for white noise, measured -0.49 to -0.51 with
