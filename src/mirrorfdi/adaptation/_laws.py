@@ -39,14 +39,11 @@ def weight_rate(
     ``normalisation`` the constant $c$ of the normalised variant (or ``None``), ``mask``
     the weights that adapt (1) and those held at zero (0), or ``None`` for all adapting.
     With a mask, ``w`` must be zero where the mask is."""
-    gradient_step = phi[:, None] * (jnp.asarray(gamma, dtype=w.dtype) * error)[None, :]
-    if mask is not None:
-        gradient_step = mask * gradient_step
-    rate = mirror_map.inverse_hessian_vector_product(w, gradient_step)
+    rate = mirror_map.inverse_hessian_vector_product(w, _gradient_step(w, phi, error, gamma, mask))
     if mask is not None:
         rate = mask * rate
     if normalisation is not None:
-        rate = rate / (1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2)
+        rate = rate / _normaliser(w, phi, normalisation)
     return rate - sigma * w
 
 
@@ -72,9 +69,18 @@ def dual_rate(
     so nothing here is stiff where a weight crosses $\sqrt\epsilon$; for the elastic net
     with $\epsilon = 0$ a column is exactly zero while $\|\theta_j\| \le \alpha$.
     With a mask, ``w`` is zero where the mask is, and so is the rate."""
-    step = phi[:, None] * (jnp.asarray(gamma, dtype=w.dtype) * error)[None, :]
-    if mask is not None:
-        step = mask * step
+    step = _gradient_step(w, phi, error, gamma, mask)
     if normalisation is not None:
-        step = step / (1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2)
+        step = step / _normaliser(w, phi, normalisation)
     return step - sigma * mirror_map.hessian_vector_product(w, w)
+
+
+def _gradient_step(w, phi, error, gamma, mask) -> Weights:
+    """$P \\odot \\gamma\\phi e^T$, the step both forms of the law take (no mask: $P = 1$)."""
+    step = phi[:, None] * (jnp.asarray(gamma, dtype=w.dtype) * error)[None, :]
+    return step if mask is None else mask * step
+
+
+def _normaliser(w, phi, normalisation):
+    """$1 + \\|\\phi\\|^2 / c^2$ of the normalised law."""
+    return 1.0 + jnp.sum(phi**2) / jnp.asarray(normalisation, dtype=w.dtype) ** 2
