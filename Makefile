@@ -16,7 +16,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
 	touch $(STAMP)
 
 demo: venv
@@ -26,7 +26,7 @@ test: venv
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal
 
 bench: venv
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,ray,bench]'
 	$(BIN)/mirrorfdi bench --out benchmarks/latest.json
 
 clean:

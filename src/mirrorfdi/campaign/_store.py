@@ -85,22 +85,65 @@ def chunks(ids: list[int], size: int) -> list[list[int]]:
     return [ids[i : i + size] for i in range(0, len(ids), size)]
 
 
+class RunFailed(RuntimeError):
+    """A run raised (other than by diverging, which is a row): ``run`` is its id, ``kind``
+    its kind, ``error`` the exception's one-line text and ``details`` its traceback."""
+
+    def __init__(self, run: int, kind: str, error: str, details: str = ""):
+        super().__init__(f"{kind} run {run} failed: {error}")
+        self.run, self.kind, self.error, self.details = run, kind, error, details
+
+    def __reduce__(self):  # travels between processes with its fields
+        return RunFailed, (self.run, self.kind, self.error, self.details)
+
+
+class CampaignFailed(RuntimeError):
+    """A chunk failed; the chunks that finished are stored (``stored`` of them this time)."""
+
+
+class _Chunk:
+    """``task`` over one chunk ``(index, ids)``: picklable, so any executor can ship it."""
+
+    def __init__(self, task: Callable[[list[int]], Iterable[dict]]):
+        self.task = task
+
+    def __call__(self, item: tuple[int, list[int]]) -> list[dict]:
+        return list(self.task(item[1]))
+
+
 def run_chunks(
     store: CampaignStore,
     kind: str,
     ids: list[int],
     size: int,
     run: Callable[[list[int]], Iterable[dict]],
-    progress: Callable[[str, int, int], None] | None = None,
+    executor=None,
+    on_chunk: Callable[[int], None] | None = None,
 ) -> int:
-    """Run the missing chunks of ``ids`` (``run(chunk_ids)`` gives their rows); return how
-    many chunks were run now."""
-    parts = chunks(ids, size)
-    ran = 0
-    for index, part in enumerate(parts):
-        if not store.done(kind, index):
-            store.write(kind, index, list(run(part)))
-            ran += 1
-        if progress:
-            progress(kind, min((index + 1) * size, len(ids)), len(ids))
+    """Run the missing chunks of ``ids`` (``run(chunk_ids)`` gives their rows, a picklable
+    callable) on ``executor`` (default: this process), writing each chunk as it finishes, in
+    whatever order; ``on_chunk(n_runs)`` follows each. Return how many chunks were run now.
+
+    When a chunk raises, no new chunk starts; those in flight finish and are stored, then
+    `CampaignFailed` is raised from the error (a `RunFailed` names the run)."""
+    from ._executors import LocalExecutor
+
+    todo = [(i, part) for i, part in enumerate(chunks(ids, size)) if not store.done(kind, i)]
+    executor = executor or LocalExecutor(1)
+    ran, first_error = 0, None
+    for (index, part), outcome in executor.map_unordered(_Chunk(run), todo):
+        if isinstance(outcome, BaseException):
+            if first_error is None:
+                first_error = outcome
+                executor.stop()
+            continue
+        store.write(kind, index, outcome)
+        ran += 1
+        if on_chunk:
+            on_chunk(len(part))
+    if first_error is not None:
+        raise CampaignFailed(
+            f"{first_error} (the {ran} {kind} chunks that finished this time are stored in "
+            f"{store.folder}; the same command resumes after the cause is fixed)"
+        ) from first_error
     return ran

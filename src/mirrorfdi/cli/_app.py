@@ -681,6 +681,11 @@ class WheelDecisions(enum.StrEnum):
     observer = "observer"
 
 
+class Executor(enum.StrEnum):
+    local = "local"
+    ray = "ray"
+
+
 @app.command()
 def diagnose(
     file: Path = typer.Argument(
@@ -785,26 +790,56 @@ def campaign(
     trained: Path | None = typer.Option(
         None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
     ),
+    executor: Executor = typer.Option(
+        Executor.local, help="local: processes on this machine; ray: Ray tasks."
+    ),
+    workers: int = typer.Option(
+        None,
+        min=1,
+        help="Chunks at once (default: local 1, in this process; ray: every CPU it has).",
+    ),
+    address: str = typer.Option(
+        None, help="A Ray cluster to join (host:port or auto; default: a local instance)."
+    ),
 ) -> None:
     """Monte-Carlo campaign on the spacecraft, in resumable chunks (Parquet), with a summary."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        ProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    from rich.text import Text
 
     from ..casestudies import spacecraft
 
+    class RunsPerMinute(ProgressColumn):
+        def render(self, task):
+            speed = task.finished_speed or task.speed
+            return Text("" if speed is None else f"{60 * speed:.1f} runs/min")
+
     chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    # the speed over the last ten minutes: a chunk takes tens of seconds
     with Progress(
-        TextColumn("{task.description}"),
+        TextColumn("runs"),
         BarColumn(),
-        TextColumn("{task.completed}/{task.total} runs"),
+        MofNCompleteColumn(),
+        RunsPerMinute(),
         TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
         console=console,
+        speed_estimate_period=600.0,
     ) as bar:
         tasks = {}
 
-        def progress(kind, done, total):
-            if kind not in tasks:
-                tasks[kind] = bar.add_task(f"{kind} runs", total=total)
-            bar.update(tasks[kind], completed=done)
+        def progress(done, total):
+            if not tasks:  # what was stored before does not count in the speed
+                tasks["all"] = bar.add_task("runs", total=total, completed=done)
+            bar.update(tasks["all"], completed=done)
 
         summary = spacecraft.campaign(
             out,
@@ -817,12 +852,16 @@ def campaign(
             noise_std=noise,
             mismatch=mismatch,
             trained=trained,
+            executor=executor.value,
+            workers=workers,
+            address=address,
             progress=progress,
         )
     console.print((out / "summary.md").read_text())
     console.print(
-        f"[green]wrote[/] {out}/summary.md, summary.json, distributions.png, chunks/ "
-        f"({summary['wall_s_this_session']:.0f} s this session)"
+        f"[green]wrote[/] {out}/summary.md, summary.json, distributions.png, operating.png, "
+        f"chunks/ ({summary['runs_this_session']} runs in "
+        f"{summary['wall_s_this_session']:.0f} s this session)"
     )
 
 
@@ -872,5 +911,12 @@ def run() -> None:
     try:
         app()
     except (ShapeError, ConfigurationError, DivergenceError, ValueError) as err:
+        console.print(f"[red]error:[/] {err}")
+        sys.exit(1)
+    except RuntimeError as err:
+        from ..campaign import CampaignFailed
+
+        if not isinstance(err, CampaignFailed):
+            raise
         console.print(f"[red]error:[/] {err}")
         sys.exit(1)

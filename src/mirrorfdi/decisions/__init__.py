@@ -10,5 +10,6 @@ from ._detection import dwell_peaks as dwell_peaks
 from ._detection import fdi_statistics as fdi_statistics
 from ._detection import thresholds_from_peaks as thresholds_from_peaks
 from ._detection import trailing_minimum as trailing_minimum
+from ._detection import window_peaks as window_peaks
 from ._effectiveness import effectiveness as effectiveness
 from ._effectiveness import excitation as excitation

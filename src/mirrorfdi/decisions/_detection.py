@@ -234,6 +234,51 @@ def dwell_peaks(
     return trailing_minimum(np.where(armed[:, None], statistic, 0.0), n).max(axis=0)
 
 
+def window_peaks(
+    t: Float[np.ndarray, " N"],
+    statistic: Float[np.ndarray, "N c"],
+    active: Bool[np.ndarray, "N c"],
+    *,
+    dwell: float,
+    arm_after: float = 0.0,
+    grace: float = 0.0,
+) -> list[dict]:
+    r"""What a run's alarms would be at *any* threshold, per channel: the peak of the
+    dwell-held statistic $m(t)$ (`dwell_peaks`) over each fault window $[a, b + g]$
+    (``"window_peaks"``: the window is detected at a threshold $\tau$ below it), its peak
+    over the rest of the armed run (``"healthy_peak"``, None if none: a false alarm at any
+    $\tau$ below it) and how long that rest lasts (``"healthy_s"``, s). ``active`` (N, c) is
+    the truth. With these, a detection rate and a false-alarm rate follow for every
+    threshold without running anything again (`mirrorfdi.metrics.operating_curve`)."""
+    from ..metrics import fault_windows
+
+    t, statistic = _check(t, statistic)
+    active = np.asarray(active, dtype=bool)
+    if active.shape != statistic.shape:
+        raise ShapeError(f"active {active.shape} must match the statistic {statistic.shape}.")
+    armed = t >= arm_after
+    n = _dwell_samples(t, dwell, "dwell")
+    held = trailing_minimum(np.where(armed[:, None], statistic, 0.0), n)
+    dt = (t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 else 0.0
+    out = []
+    for j in range(statistic.shape[1]):
+        inside = np.zeros(len(t), dtype=bool)
+        peaks = []
+        for a, b in fault_windows(t, active[:, j]):
+            window = (t >= a) & (t <= b + grace)
+            inside |= window
+            peaks.append(float(held[window, j].max()))
+        rest = armed & ~inside
+        out.append(
+            {
+                "window_peaks": peaks,
+                "healthy_peak": float(held[rest, j].max()) if rest.any() else None,
+                "healthy_s": float(rest.sum() * dt),
+            }
+        )
+    return out
+
+
 def thresholds_from_peaks(
     peaks: Float[np.ndarray, "R c"],
     *,

@@ -94,12 +94,24 @@ _REALS = ["wall_s"] + [k for k, _, _ in RUN_METRICS if k not in ("missed", "fals
 COLUMNS = _TEXT[:2] + ["diverged"] + _TEXT[2:] + _COUNTS + _REALS
 
 
+def peak_columns(channel_names) -> list[tuple[str, pa.DataType]]:
+    """Per channel: ``peak`` (calibration runs: the dwell-held statistic's peak), and for
+    fault runs ``window_peaks`` (its peak over each fault window), ``healthy_peak`` and
+    ``healthy_s`` (its peak over the rest of the armed run, and how long that is), from
+    which the operating curve follows at any threshold (`mirrorfdi.decisions.window_peaks`)."""
+    out = []
+    for n in channel_names:
+        out += [(f"peak {n}", pa.float64()), (f"window_peaks {n}", pa.list_(pa.float64()))]
+        out += [(f"healthy_peak {n}", pa.float64()), (f"healthy_s {n}", pa.float64())]
+    return out
+
+
 def schema(channel_names) -> pa.Schema:
-    """The Parquet schema of a campaign's rows (``peak <channel>`` for calibration runs)."""
+    """The Parquet schema of a campaign's rows."""
     types = {c: pa.string() for c in _TEXT} | {c: pa.int64() for c in _COUNTS}
     types |= {c: pa.float64() for c in _REALS} | {"diverged": pa.bool_()}
     fields = [(c, types[c]) for c in COLUMNS]
-    return pa.schema(fields + [(f"peak {n}", pa.float64()) for n in channel_names])
+    return pa.schema(fields + peak_columns(channel_names))
 
 
 class CampaignRunner:
@@ -128,7 +140,7 @@ class CampaignRunner:
         plant, drawn = mismatched_plant(k_plant, s["mismatch"])
         noise = measurement_noise(s["noise_std"], s["noise_std"], system=plant)
         names, _ = channels(self.model)
-        base = dict.fromkeys(COLUMNS + [f"peak {n}" for n in names])
+        base = dict.fromkeys(COLUMNS + [c for c, _ in peak_columns(names)])
         base.update(run=run_id, kind=kind, **{k: str(v) for k, v in drawn.items()})
         out = []
         for method, observer in self.observers.items():
@@ -174,7 +186,42 @@ class CampaignRunner:
         return out
 
 
+_RUNNERS: dict = {}
+
+
+class ChunkTask:
+    """The rows of a chunk of runs of one ``kind``: picklable, so that any executor (a
+    process on this machine, a Ray worker on another) can run it. Each process builds its
+    `CampaignRunner` once, on its first chunk."""
+
+    def __init__(self, settings: dict, trained: Path | None, kind: str, thresholds=None):
+        self.settings, self.trained, self.kind = settings, trained, kind
+        self.thresholds = thresholds
+
+    def __call__(self, ids: list[int]) -> list[dict]:
+        import json
+        import traceback
+
+        from ..._core.compilation import configure_process
+        from ...campaign import RunFailed
+
+        configure_process()  # a fresh worker starts in JAX's 32-bit mode
+        key = (json.dumps(self.settings, sort_keys=True), str(self.trained))
+        if key not in _RUNNERS:
+            _RUNNERS[key] = CampaignRunner(self.settings, self.trained)
+        rows = []
+        for i in ids:
+            try:
+                rows += _RUNNERS[key].rows(i, self.kind, self.thresholds)
+            except Exception as err:  # a diverging run is a row; anything else names its run
+                raise RunFailed(
+                    i, self.kind, f"{type(err).__name__}: {err}", traceback.format_exc()
+                ) from None
+        return rows
+
+
 def _fault_metrics(a, eta_hat, truth, threshold, scenario, model) -> dict:
+    from ...decisions import fdi_statistics, window_peaks
     from ...metrics import detection_metrics
 
     t = a["t"]
@@ -194,6 +241,17 @@ def _fault_metrics(a, eta_hat, truth, threshold, scenario, model) -> dict:
         grace=DECISIONS["grace_s"],
     )
     delays = [m["max_delay_s"] for m in dm["channels"].values() if m["detected"]]
+    peaks = window_peaks(
+        t,
+        fdi_statistics(eta_hat, a["fs_hat"]),
+        active,
+        dwell=DECISIONS["dwell_s"],
+        arm_after=float(t[0]) + DECISIONS["arm_after_s"],
+        grace=DECISIONS["grace_s"],
+    )
+    peak_row = {}
+    for name, p in zip(det.channels, peaks):
+        peak_row |= {f"{k} {name}": v for k, v in p.items()}
     band = []  # per wheel with a loss: seconds from its onset until eta_hat stays in band
     for i in range(loss.shape[1]):
         on = loss[:, i]
@@ -227,6 +285,7 @@ def _fault_metrics(a, eta_hat, truth, threshold, scenario, model) -> dict:
         "detected": dm["detected"],
         "missed": dm["missed"],
         "false_alarms": dm["false_alarms"],
+        **peak_row,
     }
 
 
@@ -263,14 +322,19 @@ def campaign(
     noise_std: float = NOISE_STD,
     mismatch: bool = True,
     trained: Path | None = None,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
     progress=None,
 ) -> dict:
-    """Run (or resume) a campaign into ``out``; return its summary (also in summary.json)."""
-    import json
+    """Run (or resume) a campaign into ``out``; return its summary (also in summary.json).
 
-    from ...campaign import CampaignStore, distribution_plot, run_chunks, summarise
-    from ...decisions import thresholds_from_peaks
-    from ...metrics import markdown_table
+    Chunks run on ``executor`` (`mirrorfdi.campaign.executor`: ``"local"`` with ``workers``
+    processes, this one by default, or ``"ray"``); the rows do not depend on which, nor on
+    how many workers. ``progress(done, total)`` follows every stored chunk, in runs over the
+    calibration and fault runs together (those stored before this call included)."""
+    from ...campaign import CampaignFailed, CampaignStore, RunFailed, chunks, run_chunks
+    from ...campaign import executor as make_executor
 
     methods = tuple(methods)
     bad = [m for m in methods if m not in METHODS]
@@ -299,17 +363,65 @@ def campaign(
     names, _ = channels(Spacecraft())
     store = CampaignStore(out, settings, schema(names))  # refuses other settings at once
     start = time.perf_counter()
-    runner = CampaignRunner(settings, trained)
+    plan = {"calibration": list(range(calibration_runs)), "fault": list(range(runs))}
+    done = sum(
+        len(part)
+        for kind, ids in plan.items()
+        for i, part in enumerate(chunks(ids, chunk))
+        if store.done(kind, i)
+    )
+    done_before, total = done, calibration_runs + runs
     say = progress or (lambda *_: None)
+    say(done, total)
 
-    def calibration_chunk(ids):
-        for i in ids:
-            say("calibration", i, calibration_runs)
-            yield from runner.rows(i, "calibration")
+    def on_chunk(n):
+        nonlocal done
+        done += n
+        say(done, total)
 
-    run_chunks(store, "calibration", list(range(calibration_runs)), chunk, calibration_chunk)
-    cal_rows = store.rows("calibration")
-    thresholds = {}
+    pool = make_executor(executor, workers=workers, address=address)
+    try:
+        task = ChunkTask(settings, trained, "calibration")
+        run_chunks(store, "calibration", plan["calibration"], chunk, task, pool, on_chunk)
+        thresholds = _thresholds(store.rows("calibration"), methods, names)
+        at = {m: c.threshold for m, c in thresholds.items()}
+        task = ChunkTask(settings, trained, "fault", at)
+        run_chunks(store, "fault", plan["fault"], chunk, task, pool, on_chunk)
+    except CampaignFailed as err:
+        cause = err.__cause__
+        if isinstance(cause, RunFailed) and cause.details:
+            path = out / "errors" / f"{cause.kind}-{cause.run:05d}.txt"
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(cause.details)
+            raise CampaignFailed(f"{err} Its traceback: {path}.") from cause
+        raise
+    finally:
+        pool.close()
+    wall = time.perf_counter() - start
+    run_now = done - done_before
+    from ._campaign_report import write_summary
+
+    return write_summary(
+        out,
+        store.rows("fault"),
+        settings,
+        thresholds,
+        names,
+        execution={
+            "executor": pool.name,
+            "workers": pool.workers,
+            "runs_this_session": run_now,
+            "wall_s_this_session": wall,
+            "runs_per_minute_this_session": 60.0 * run_now / wall if run_now else None,
+        },
+    )
+
+
+def _thresholds(cal_rows, methods, names) -> dict:
+    from ...decisions import thresholds_from_peaks
+    from . import Spacecraft
+
+    out = {}
     for m in methods:
         peaks = [
             [r[f"peak {n}"] for n in names]
@@ -318,61 +430,12 @@ def campaign(
         ]
         if not peaks:
             raise DivergenceError(f"every calibration run of {m} diverged: no thresholds.")
-        floor = threshold_floor(Spacecraft())
-        thresholds[m] = thresholds_from_peaks(
+        out[m] = thresholds_from_peaks(
             np.asarray(peaks),
             false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
             margin=DECISIONS["margin"],
-            floor=floor,
+            floor=threshold_floor(Spacecraft()),
             dwell=DECISIONS["dwell_s"],
             arm_after=DECISIONS["arm_after_s"],
         )
-
-    def fault_chunk(ids):
-        for i in ids:
-            say("fault", i, runs)
-            yield from runner.rows(i, "fault", {m: c.threshold for m, c in thresholds.items()})
-
-    run_chunks(store, "fault", list(range(runs)), chunk, fault_chunk)
-    rows = store.rows("fault")
-    keys = [k for k, _, _ in RUN_METRICS]
-    summary = {
-        "settings": settings,
-        "thresholds": {m: c.to_json(names) for m, c in thresholds.items()},
-        "runs": runs,
-        "divergences": {m: sum(r["method"] == m and r["diverged"] for r in rows) for m in methods},
-        "metrics": summarise([r for r in rows if not r["diverged"]], keys),
-        "wall_s_this_session": time.perf_counter() - start,
-    }
-    header = ["method", "metric", "n", "median", "p10", "p90", "max"]
-    table = []
-    for m in methods:
-        for key, label, scale in RUN_METRICS:
-            v = summary["metrics"].get(m, {}).get(key)
-            if v is None:
-                continue
-            table.append(
-                [m.upper(), label, v["n"]]
-                + [None if v[q] is None else v[q] * scale for q in ("median", "p10", "p90", "max")]
-            )
-    text = [
-        f"# Campaign: {runs} runs, methods {', '.join(m.upper() for m in methods)}",
-        "",
-        f"Seed {seed}, horizon {horizon:g} s, noise {noise_std:g}, model mismatch "
-        f"{'on' if mismatch else 'off'}; thresholds from {calibration_runs} fault-free runs "
-        "per method. Divergences: "
-        + ", ".join(f"{m.upper()} {n}" for m, n in summary["divergences"].items())
-        + ".",
-        "",
-        markdown_table(header, table),
-        "![distributions](distributions.png)",
-        "",
-    ]
-    (out / "summary.md").write_text("\n".join(text))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    distribution_plot(
-        [r for r in rows if not r["diverged"]],
-        [(k, label, scale) for k, label, scale in RUN_METRICS],
-        title=f"{runs} random runs" + (" with model mismatch" if mismatch else ""),
-    ).savefig(out / "distributions.png", dpi=100)
-    return summary
+    return out
