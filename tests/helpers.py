@@ -114,3 +114,25 @@ def cli_said(result) -> str:
     """What a CLI run reported (its exception and output), with rich's box borders and line
     wrapping undone, so that a message can be matched as one line."""
     return " ".join((str(result.exception) + result.output).replace("│", " ").split())
+
+
+class ToyChunk:
+    """Rows that depend on the run id only, as a campaign's do; run ``fail`` raises, and a
+    chunk takes ``pause`` seconds. Picklable: executors ship it to other processes."""
+
+    def __init__(self, fail: int | None = None, pause: float = 0.0):
+        self.fail, self.pause = fail, pause
+
+    def __call__(self, ids):
+        import math
+        import time
+
+        from mirrorfdi.campaign import RunFailed
+
+        time.sleep(self.pause)
+        rows = []
+        for i in ids:
+            if i == self.fail:
+                raise RunFailed(i, "fault", "ValueError: no such wheel", "Traceback ...")
+            rows.append({"run": i, "value": math.sin(i) * 1e-3, "label": f"r{i}"})
+        return rows

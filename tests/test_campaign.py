@@ -111,10 +111,11 @@ def test_an_observer_given_the_plant_as_its_model_is_unchanged():
     assert jnp.isfinite(run.fa_hat).all()
 
 
-def _campaign_command(out):
+def _campaign_command(out, *options):
     return [
         sys.executable, "-m", "mirrorfdi.cli", "campaign", "--out", str(out), "--runs", "3",
         "--calibration-runs", "2", "--chunk", "1", "--horizon", "8", "--methods", "md",
+        *options,
     ]  # fmt: skip
 
 
@@ -151,3 +152,86 @@ def test_a_killed_campaign_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path)
     assert table.num_rows == 2 + 3 and table.schema.field("fa_rmse").type == "double"
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["runs"] == 3 and (killed / "distributions.png").is_file()
+
+
+def _wait_for(path, proc, seconds=300):
+    deadline = time.monotonic() + seconds
+    while not path.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert path.exists(), f"{path.name} never appeared"
+
+
+def _ray_tasks_running():
+    """Worker processes of Ray running a campaign chunk (Ray names them after the task)."""
+    pids = []
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            try:
+                with open(f"/proc/{entry.name}/cmdline", "rb") as f:
+                    if f.read().startswith(b"ray::campaign_task"):
+                        pids.append(int(entry.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_ray_survives_a_killed_worker_and_a_killed_driver_with_the_local_rows(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    whole, on_ray, dropped = tmp_path / "whole", tmp_path / "ray", tmp_path / "dropped"
+    done = subprocess.run(_campaign_command(whole), env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    ray = ("--executor", "ray", "--workers", "2")
+
+    # a worker killed (SIGKILL) while it runs a chunk: Ray runs that chunk again
+    proc = subprocess.Popen(
+        _campaign_command(on_ray, *ray), env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        _wait_for(on_ray / "chunks" / "fault-00000.parquet", proc)
+        victims = []
+        while not victims and proc.poll() is None:
+            victims = _ray_tasks_running()
+        stored = len(list((on_ray / "chunks").glob("fault-*.parquet")))
+        assert victims and stored < 3, "the campaign finished before a worker could be killed"
+        os.kill(victims[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+    finally:
+        _kill_group(proc)
+    assert _rows(on_ray) == _rows(whole)
+
+    # the driver killed, and with it its local Ray instance: resumed by the local executor
+    proc = subprocess.Popen(
+        _campaign_command(dropped, *ray), env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        _wait_for(dropped / "chunks" / "fault-00000.parquet", proc)
+    finally:
+        _kill_group(proc)
+    assert len(list((dropped / "chunks").glob("*.parquet"))) < 5, "killed too late"
+    again = subprocess.run(
+        _campaign_command(dropped, "--workers", "2"), env=env, capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr
+    assert _rows(dropped) == _rows(whole)
+    summary = json.loads((dropped / "summary.json").read_text())
+    assert summary["executor"] == "local" and summary["workers"] == 2
+    assert set(summary["rates"]["md"]) >= {"runs_with_false_alarm", "missed_detection"}
+
+    # other settings are refused before any Ray instance starts
+    other = subprocess.run(
+        _campaign_command(dropped, *ray, "--seed", "1"), env=env, capture_output=True, text=True
+    )
+    said = " ".join((other.stdout + other.stderr).split())  # as the console wrapped it
+    assert other.returncode == 1 and "other settings (differing: ['seed'])" in said
+
+
+def _kill_group(proc):
+    """The process and all it started (a local Ray instance's services and workers)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()

@@ -135,7 +135,7 @@ class RayExecutor:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(workers, cpus) if workers else cpus
         self._remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(
-            _call
+            campaign_task
         )
         self._stopped = False
 
@@ -171,7 +171,8 @@ class RayExecutor:
             self._ray.shutdown()
 
 
-def _call(task, item):
+def campaign_task(task, item):
+    # the name Ray gives the worker process while it runs one: ``ray::campaign_task``
     return task(item)
 
 
