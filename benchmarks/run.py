@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import estimators  # noqa: E402
 import numpy_observer  # noqa: E402
 import numpy_spacecraft  # noqa: E402
+from campaign_executors import bench_campaign  # noqa: E402
 from compilation import bench_compile  # noqa: E402
 from diagnose_wall import bench_diagnose  # noqa: E402
 from estimators import best_of, scenario_b  # noqa: E402
@@ -301,6 +302,7 @@ SECTIONS = {
     "isolability": bench_isolability,
     "compile": bench_compile,
     "diagnose": bench_diagnose,
+    "campaign": bench_campaign,
 }
 
 
