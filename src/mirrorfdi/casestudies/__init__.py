@@ -31,9 +31,9 @@ class CaseStudyRun:
 
 def get(name: str):
     """The case-study module called ``name``."""
-    from . import spacecraft
+    from . import spacecraft, threetank
 
-    studies = {"spacecraft": spacecraft}
+    studies = {"spacecraft": spacecraft, "threetank": threetank}
     if name not in studies:
         raise ValueError(f"unknown system {name!r}: expected one of {', '.join(studies)}.")
     return studies[name]

@@ -54,12 +54,50 @@ def _output_folder(out: Path | None) -> Path | None:
 
 class SystemName(enum.StrEnum):
     spacecraft = "spacecraft"
+    threetank = "threetank"
 
 
 class ScenarioName(enum.StrEnum):
     nominal = "nominal"
     A = "A"
     B = "B"
+    demo = "demo"
+
+
+#: The scenario a command runs when none is named.
+DEFAULT_SCENARIO = {"spacecraft": "B", "threetank": "demo"}
+
+
+def _scenario_of(system: "SystemName", scenario: "ScenarioName | None") -> str:
+    """The scenario name, refused unless the case study has it."""
+    from .. import casestudies
+
+    study = casestudies.get(system.value)
+    name = DEFAULT_SCENARIO[system.value] if scenario is None else scenario.value
+    if name not in study.SCENARIOS:
+        raise typer.BadParameter(
+            f"--scenario {name}: the {system.value} case study has {', '.join(study.SCENARIOS)}."
+        )
+    return name
+
+
+def _estimators_of(system: "SystemName", command: str) -> None:
+    """The case studies with observers and trained estimators: the spacecraft so far."""
+    if system is not SystemName.spacecraft:
+        raise ConfigurationError(
+            f"mirrorfdi {command} runs the spacecraft's estimators; the {system.value} case "
+            "study ships no observer set-up yet (its model, scenarios, simulation and "
+            "isolability are in mirrorfdi.casestudies.threetank)."
+        )
+
+
+def _only_spacecraft(system: "SystemName", given: dict) -> None:
+    """Refuse options of the spacecraft's model for another case study, by name."""
+    named = [f"--{k.replace('_', '-')}" for k, v in given.items() if v]
+    if system is not SystemName.spacecraft and named:
+        raise typer.BadParameter(
+            f"{', '.join(named)}: options of the spacecraft's model, not of {system.value}."
+        )
 
 
 def _steps_of(rate: float | None, dt: float, what: str) -> int | None:
@@ -78,14 +116,25 @@ def _steps_of(rate: float | None, dt: float, what: str) -> int | None:
 @app.command()
 def simulate(
     system: SystemName = typer.Argument(..., help="Case study to simulate."),
-    scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
+    scenario: ScenarioName = typer.Option(
+        None, help="Fault scenario (default: spacecraft B, threetank demo)."
+    ),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder (created if missing)."
     ),
-    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time (s)."),
-    dt: float = typer.Option(1e-3, callback=_positive, help="Integration and sample step (s)."),
+    horizon: float = typer.Option(
+        None, callback=_positive, help="Simulated time (s; default: spacecraft 60, threetank 1800)."
+    ),
+    dt: float = typer.Option(
+        None,
+        callback=_positive,
+        help="Integration and sample step (s; default: spacecraft 0.001, threetank 0.1).",
+    ),
     noise: float = typer.Option(
-        0.0, min=0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
+        0.0,
+        min=0.0,
+        help="White measurement-noise std on every output (spacecraft: rad and rad/s; "
+        "threetank: m).",
     ),
     attitude_noise: float | None = typer.Option(
         None, min=0.0, help="Noise std on the attitude (rad), instead of --noise."
@@ -122,7 +171,7 @@ def simulate(
     ),
 ) -> None:
     """Simulate a fault scenario in closed loop; write trajectory.npz and trajectory.png (and,
-    with --telemetry-rate, telemetry.csv and truth.npz)."""
+    with --telemetry-rate, telemetry.csv and truth.npz; threetank writes them always)."""
     import math
 
     import jax.numpy as jnp
@@ -131,6 +180,39 @@ def simulate(
     from ..plots import trajectory_plot
 
     study = casestudies.get(system.value)
+    scenario = _scenario_of(system, scenario)
+    horizon = study.HORIZON if horizon is None else horizon
+    dt = study.DT if dt is None else dt
+    if system is not SystemName.spacecraft:
+        from ._simulate import simulate_case
+
+        _only_spacecraft(
+            system,
+            {
+                "attitude_noise": attitude_noise is not None,
+                "rate_noise": rate_noise is not None,
+                "elevation_deg": elevation_deg != 35.26439,
+                "wheel_momentum": wheel_momentum,
+                "wheel_speed0": wheel_speed0 is not None,
+                "control_rate": control_rate is not None,
+                "attitude_offset": attitude_offset is not None,
+                "wheel_speed_noise": wheel_speed_noise > 0,
+            },
+        )
+        every = _steps_of(telemetry_rate, dt, "--telemetry-rate") or 1
+        simulate_case(
+            system.value,
+            study,
+            scenario=scenario,
+            out=out,
+            horizon=horizon,
+            dt=dt,
+            noise=noise,
+            seed=seed,
+            telemetry_every=every,
+            console=console,
+        )
+        return
     if wheel_speed_noise and not (wheel_momentum and telemetry_rate):
         raise typer.BadParameter(
             "--wheel-speed-noise is the noise of the wheel speeds in telemetry.csv: it needs "
@@ -150,11 +232,11 @@ def simulate(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with console.status(
-        f"Simulating {system.value} scenario {scenario.value}: {horizon:g} s at dt = {dt:g} s "
+        f"Simulating {system.value} scenario {scenario}: {horizon:g} s at dt = {dt:g} s "
         "(the first run includes compilation)"
     ):
         run = study.run_scenario(
-            scenario.value,
+            scenario,
             horizon=horizon,
             dt=dt,
             noise_std=noise,
@@ -196,13 +278,13 @@ def simulate(
             scale=run.scale,
             unit=run.unit,
             input_unit=run.input_unit,
-            title=f"{system.value}, scenario {scenario.value}",
+            title=f"{system.value}, scenario {scenario}",
         )
         fig.savefig(out / "trajectory.png", dpi=110)
     error = arrays["x"][:, list(run.tracked)] - run.reference
     summary = {
         "system": system.value,
-        "scenario": scenario.value,
+        "scenario": scenario,
         "horizon_s": horizon,
         "dt_s": dt,
         "n_samples": int(arrays["t"].size),
@@ -268,15 +350,19 @@ def isolability(
         help="Window: white-noise std per sample on every output, for the Cramér–Rao bounds.",
     ),
 ) -> None:
-    """Principal-angle isolability along the nominal trajectory (every 0.1 s over 60 s), or
-    over a window of output samples (every 0.01 s) with --window."""
-    from .. import geometry
+    """Principal-angle isolability along the nominal trajectory (spacecraft: every 0.1 s over
+    60 s; threetank: every 10 s over 1800 s), or over a window of output samples (every
+    0.01 s) with --window (spacecraft)."""
+    from .. import casestudies, geometry
     from ..casestudies import spacecraft
     from ..plots import isolability_angles_plot, pairwise_angles_plot
 
-    if system is not SystemName.spacecraft:  # pragma: no cover - one case study so far
-        raise ValueError(f"no isolability set-up for {system.value!r}.")
-    analysed = spacecraft.Spacecraft(outputs=outputs)
+    study = casestudies.get(system.value)
+    if system is SystemName.spacecraft:
+        analysed = spacecraft.Spacecraft(outputs=outputs)
+    else:
+        _only_spacecraft(system, {"outputs": outputs != 6, "window": window is not None})
+        analysed = study.ThreeTank()
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if window is not None:
@@ -324,7 +410,7 @@ def isolability(
         )
         return
     with console.status("Simulating the nominal trajectory"):
-        traj = spacecraft.nominal_samples(sample_step=0.1)
+        traj = study.nominal_samples(sample_step=0.1 if study is spacecraft else 10.0)
     degrees = geometry.relative_degree(analysed, traj.x[0])
     order = geometry.default_order(degrees) if order is None else order
     if order < 0:
@@ -385,6 +471,8 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .. import casestudies
+
+    _estimators_of(system, "train")
 
     study = casestudies.get(system.value)
     start = time.perf_counter()
@@ -472,6 +560,7 @@ def observe(
     from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry, read_telemetry
     from ..plots import estimates_plot, lyapunov_plot
 
+    _estimators_of(system, "observe")
     study = casestudies.get(system.value)
     model = study.Spacecraft()
     window = study.ETA_SETTINGS["window"] if window is None else window
