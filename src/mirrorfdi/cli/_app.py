@@ -327,7 +327,10 @@ class Variant(enum.StrEnum):
 
 @app.command()
 def isolability(
-    system: SystemName = typer.Argument(..., help="Case study to analyse."),
+    system: SystemName = typer.Argument(None, help="Case study to analyse (or --case)."),
+    case: Path = typer.Option(
+        None, exists=True, dir_okay=False, help="A case file (TOML) of your own system."
+    ),
     order: int | None = typer.Option(
         None, help="Order R of the output differential map (default: max relative degree)."
     ),
@@ -357,12 +360,22 @@ def isolability(
     from ..casestudies import spacecraft
     from ..plots import isolability_angles_plot, pairwise_angles_plot
 
-    study = casestudies.get(system.value)
+    if (system is None) == (case is None):
+        raise typer.BadParameter("name a case study (spacecraft, threetank) or give --case FILE.")
+    loaded = None
     if system is SystemName.spacecraft:
         analysed = spacecraft.Spacecraft(outputs=outputs)
     else:
-        _only_spacecraft(system, {"outputs": outputs != 6, "window": window is not None})
-        analysed = study.ThreeTank()
+        from ..diagnosis import load_case
+
+        if system is not None:
+            case = casestudies.get(system.value).CASE_FILE
+        given = {"outputs": outputs != 6, "window": window is not None}
+        named = [f"--{k}" for k, v in given.items() if v]
+        if named:
+            raise typer.BadParameter(f"{', '.join(named)}: options of the spacecraft's analysis.")
+        loaded = load_case(case)
+        analysed = loaded.model
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if window is not None:
@@ -410,7 +423,12 @@ def isolability(
         )
         return
     with console.status("Simulating the nominal trajectory"):
-        traj = study.nominal_samples(sample_step=0.1 if study is spacecraft else 10.0)
+        if loaded is None:
+            traj = spacecraft.nominal_samples(sample_step=0.1)
+        else:
+            from ..diagnosis import nominal_run
+
+            traj = nominal_run(loaded)
     degrees = geometry.relative_degree(analysed, traj.x[0])
     order = geometry.default_order(degrees) if order is None else order
     if order < 0:
@@ -423,8 +441,9 @@ def isolability(
         )
     data = report.to_json()
     data.update(
-        system=system.value,
-        outputs=outputs,
+        system=system.value if system is not None else loaded.name,
+        case=None if loaded is None else str(loaded.path),
+        outputs=analysed.n_outputs,
         relative_degree=dict(zip(analysed.output_names, degrees)),
         wall_s=time.perf_counter() - start,
         mirrorfdi_version=__version__,

@@ -8,6 +8,7 @@ a pump's loss of effectiveness, a level sensor's bias. Scenarios: ``"nominal"`` 
 """
 
 import math
+from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -20,6 +21,7 @@ from ...systems import FaultScenario, loss_of_effectiveness, step
 from ._model import MAX_FLOW, MAX_LEVEL, OUTFLOW, TANK_AREA, ThreeTank, signed_root
 
 __all__ = [
+    "CASE_FILE",
     "DT",
     "HORIZON",
     "MAX_FLOW",
@@ -40,6 +42,8 @@ __all__ = [
     "signed_root",
 ]
 
+#: The case file of this benchmark (`mirrorfdi.diagnosis.load_case`).
+CASE_FILE = Path(__file__).with_name("case.toml")
 DT = 0.1  # s: the levels move on time scales of 20 to 100 s
 HORIZON = 1800.0  # s
 SCENARIOS = ("nominal", "demo")
