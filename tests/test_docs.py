@@ -1,4 +1,4 @@
-"""The README's example runs as printed."""
+"""The README's example and the own-system walk-through run as printed."""
 
 import re
 from pathlib import Path
@@ -21,3 +21,27 @@ def test_readme_metrics_table_is_the_one_make_demo_wrote():
     assert table.count("\n") > 4 and table in README.read_text()
     for figure in re.findall(r"\]\((docs/demo/[^)]+\.png)\)", README.read_text()):
         assert (README.parent / figure).is_file(), figure
+
+
+def test_the_own_system_walk_through_runs_as_printed(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from helpers import cli_said
+    from mirrorfdi.cli._app import app
+
+    page = (README.parent / "docs" / "own-system.md").read_text()
+    for fence, name in (("python", "tanks.py"), ("toml", "tanks.toml")):
+        code = re.search(rf"```{fence}\n(# {re.escape(name)}\n.*?)```", page, flags=re.S)
+        assert code, f"docs/own-system.md prints {name}"
+        (tmp_path / name).write_text(code.group(1))
+    command = re.search(r"mirrorfdi (isolability --case tanks.toml --out \S+)", page).group(1)
+    args = command.replace("--out out/", f"--out {tmp_path}/out/").split()
+    args[2] = str(tmp_path / "tanks.toml")
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, cli_said(result)
+    data = json.loads((tmp_path / "out" / "tanks" / "isolability.json").read_text())
+    # as the page says: every channel isolable at every operating point
+    assert all(c["frac_isolable"] == 1.0 for c in data["channels"].values())
+    assert data["n_samples"] == 61
