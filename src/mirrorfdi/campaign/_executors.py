@@ -94,7 +94,8 @@ class RayExecutor:
     with ``address`` (``host:port``, or ``auto``) the driver joins that cluster, whose nodes
     must have mirrorfdi installed. A task whose worker process dies (killed, out of memory,
     a node lost) is run again, up to ``max_retries`` times; an exception the task raises is
-    not retried, it is the task's outcome. ``env`` is set in every worker (the JAX cache)."""
+    not retried, it is the task's outcome. ``env``: environment variables set in every
+    worker (a local instance's workers inherit the driver's anyway)."""
 
     name = "ray"
 
