@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -164,18 +165,27 @@ def _wait_for(path, proc, seconds=300):
     assert path.exists(), f"{path.name} never appeared"
 
 
-def _ray_tasks_running():
-    """Worker processes of Ray running a campaign chunk (Ray names them after the task)."""
-    pids = []
+def _session(pid: int) -> list[tuple[int, bytes]]:
+    """(pid, command line) of every process in the session ``pid`` leads: a driver started
+    with ``start_new_session`` and everything it started, its Ray workers included (which
+    have process groups of their own)."""
+    out = []
     for entry in os.scandir("/proc"):
         if entry.name.isdigit():
             try:
-                with open(f"/proc/{entry.name}/cmdline", "rb") as f:
-                    if f.read().startswith(b"ray::campaign_task"):
-                        pids.append(int(entry.name))
+                stat = Path(f"/proc/{entry.name}/stat").read_text()
+                cmdline = Path(f"/proc/{entry.name}/cmdline").read_bytes()
             except OSError:
-                pass
-    return pids
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[3]) == pid:  # the session id
+                out.append((int(entry.name), cmdline))
+    return out
+
+
+def _ray_tasks_running(driver: int) -> list[int]:
+    """This driver's Ray workers running a campaign chunk (Ray names them after the task);
+    not those of another test's Ray instance beside it."""
+    return [pid for pid, cmd in _session(driver) if cmd.startswith(b"ray::campaign_task")]
 
 
 def test_ray_survives_a_killed_worker_and_a_killed_driver_with_the_local_rows(tmp_path):
@@ -194,7 +204,7 @@ def test_ray_survives_a_killed_worker_and_a_killed_driver_with_the_local_rows(tm
         _wait_for(on_ray / "chunks" / "fault-00000.parquet", proc)
         victims = []
         while not victims and proc.poll() is None:
-            victims = _ray_tasks_running()
+            victims = _ray_tasks_running(proc.pid)
         stored = len(list((on_ray / "chunks").glob("fault-*.parquet")))
         assert victims and stored < 3, "the campaign finished before a worker could be killed"
         os.kill(victims[0], signal.SIGKILL)
@@ -232,9 +242,10 @@ def test_ray_survives_a_killed_worker_and_a_killed_driver_with_the_local_rows(tm
 
 
 def _kill_group(proc):
-    """The process and all it started (a local Ray instance's services and workers)."""
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
+    """The driver and all it started (a local Ray instance's services and workers)."""
+    for pid, _ in _session(proc.pid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
     proc.wait()
