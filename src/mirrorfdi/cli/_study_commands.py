@@ -1,0 +1,310 @@
+"""Commands of a case study's results: `reproduce`, `diagnose`, `campaign`, `bench`."""
+
+import enum
+import os
+import sys
+from pathlib import Path
+
+import typer
+
+from .._core.errors import ConfigurationError
+from ._app import (
+    SystemName,
+    _output_folder,
+    _positive,
+    app,
+    console,
+)
+
+
+@app.command()
+def reproduce(
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder: report.md, metrics.json, figures, runs/."
+    ),
+    methods: str = typer.Option(
+        "md,gd,ekf,ukf", help="Comma-separated methods among md, gd, ekf, ukf (md and gd needed)."
+    ),
+    seeds: int = typer.Option(3, help="Noise seeds per scenario, and fault-free calibration runs."),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time per run (s)."),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+    jobs: int = typer.Option(
+        min(2, os.cpu_count() or 1), help="Simulations in parallel processes (default: 2 cores)."
+    ),
+) -> None:
+    """Reproduce the spacecraft case study: scenarios A and B, every method, with and without
+    noise; calibrated decisions, metrics, the paper's claims checked, report.md."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..casestudies import spacecraft
+
+    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} runs"),
+        TextColumn("{task.fields[note]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task("reproducing", total=None, note="")
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, total=total, note=label)
+
+        metrics = spacecraft.reproduce(
+            out,
+            methods=chosen,
+            seeds=seeds,
+            horizon=horizon,
+            trained=trained,
+            jobs=jobs,
+            progress=progress,
+        )
+    met = sum(r["clean_met"] for r in metrics["targets"])
+    holds = sum(c["holds"] for c in metrics["claims"])
+    console.print(
+        f"[green]wrote[/] {out}/report.md, metrics.json, {len(metrics['figures'])} figures and "
+        f"{len(metrics['runs'])} runs in {out}/runs ({metrics['wall_s']:.0f} s); targets met "
+        f"without noise: {met}/{len(metrics['targets'])}; claims holding: "
+        f"{holds}/{len(metrics['claims'])}"
+    )
+
+
+class Method(enum.StrEnum):
+    md = "md"
+    gd = "gd"
+    ekf = "ekf"
+    ukf = "ukf"
+
+
+class WheelDecisions(enum.StrEnum):
+    auto = "auto"
+    observer = "observer"
+
+
+class Executor(enum.StrEnum):
+    local = "local"
+    ray = "ray"
+
+
+@app.command()
+def diagnose(
+    file: Path = typer.Argument(
+        ..., help="Telemetry: .npz (t, y, u_cmd[, wheel_speed]), .csv or .parquet."
+    ),
+    system: SystemName = typer.Option(SystemName.spacecraft, help="Model of the telemetry."),
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Output folder: report.md, diagnosis.json, figures."
+    ),
+    method: Method = typer.Option(Method.md, help="Estimator: md, gd, ekf or ukf."),
+    thresholds: Path | None = typer.Option(
+        None, help="Take the thresholds from a `mirrorfdi reproduce` metrics.json."
+    ),
+    calibration_runs: int = typer.Option(
+        6,
+        min=1,
+        help="Otherwise calibrate on this many fault-free simulated runs that match the file.",
+    ),
+    noise: float | None = typer.Option(
+        None,
+        min=0.0,
+        help="Measurement-noise std (rad, rad/s) of the calibration runs (default: estimated "
+        "from the file).",
+    ),
+    control_rate: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="The control loop's rate (Hz) (default: read off the file's held commands).",
+    ),
+    truth: Path | None = typer.Option(
+        None, help="A truth.npz of `mirrorfdi simulate` on the file's samples, to score against."
+    ),
+    calibration_cache: Path | None = typer.Option(
+        None,
+        callback=_output_folder,
+        help="Folder where calibrations are kept and reused by files that match the same way.",
+    ),
+    wheel_decisions: WheelDecisions = typer.Option(
+        WheelDecisions.auto,
+        help="auto: the wheel decisions rest on the tachometers' torque balance when the "
+        "file has wheel speeds; observer: always on the estimator.",
+    ),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+) -> None:
+    """Diagnose recorded telemetry: estimator, calibrated decisions, events and a report."""
+    from .. import casestudies
+
+    study = casestudies.get(system.value)
+    with console.status("Reading the telemetry") as status:
+        result = study.diagnose(
+            file,
+            out,
+            method=method.value,
+            thresholds=thresholds,
+            calibration_runs=calibration_runs,
+            noise_std=noise,
+            control_rate=control_rate,
+            truth=truth,
+            calibration_cache=calibration_cache,
+            wheel_decisions=wheel_decisions.value,
+            trained=trained,
+            progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
+        )
+    for e in result["events"]:
+        cleared = "still on" if e["cleared_at"] is None else f"cleared {e['cleared_at']:.2f} s"
+        console.print(
+            f"{e['channel']:>8}: detected {e['detected_at']:.2f} s, {cleared}, size {e['size']:.3g}"
+        )
+    if not result["model"]["wheel_speeds"]:
+        console.print(
+            "[yellow]no wheel speeds in the file:[/] the wheels' momentum is not modelled "
+            "(see report.md)"
+        )
+    isolated = ", ".join(result["isolated"]) or "none"
+    console.print(
+        f"isolated: {isolated}; [green]wrote[/] {out}/report.md, diagnosis.json, estimates.npz, "
+        "estimates.png, events.png"
+    )
+
+
+@app.command()
+def campaign(
+    out: Path = typer.Option(
+        ..., callback=_output_folder, help="Campaign folder (resumed when it holds one)."
+    ),
+    runs: int = typer.Option(..., help="Random fault runs."),
+    methods: str = typer.Option(
+        "md,gd,ukf", help="Comma-separated methods among md, gd, ekf, ukf."
+    ),
+    calibration_runs: int = typer.Option(
+        8, min=1, help="Fault-free runs that calibrate the thresholds."
+    ),
+    chunk: int = typer.Option(4, help="Runs per chunk file (the unit that a stop can lose)."),
+    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time per run (s)."),
+    seed: int = typer.Option(0, help="Campaign seed: scenarios, noise and mismatch per run."),
+    noise: float = typer.Option(1e-4, min=0.0, help="Measurement-noise std (rad, rad/s)."),
+    mismatch: bool = typer.Option(
+        True, help="Plant differs from the models: inertia, axes, wheel momentum."
+    ),
+    trained: Path | None = typer.Option(
+        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    ),
+    executor: Executor = typer.Option(
+        Executor.local, help="local: processes on this machine; ray: Ray tasks."
+    ),
+    workers: int = typer.Option(
+        None,
+        min=1,
+        help="Chunks at once (default: local 1, in this process; ray: every CPU it has).",
+    ),
+    address: str = typer.Option(
+        None, help="A Ray cluster to join (host:port or auto; default: a local instance)."
+    ),
+) -> None:
+    """Monte-Carlo campaign on the spacecraft, in resumable chunks (Parquet), with a summary."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        ProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    from rich.text import Text
+
+    from ..casestudies import spacecraft
+
+    class RunsPerMinute(ProgressColumn):
+        def render(self, task):
+            speed = task.finished_speed or task.speed
+            return Text("" if speed is None else f"{60 * speed:.1f} runs/min")
+
+    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    # the speed over the last ten minutes: a chunk takes tens of seconds
+    with Progress(
+        TextColumn("runs"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        RunsPerMinute(),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=console,
+        speed_estimate_period=600.0,
+    ) as bar:
+        tasks = {}
+
+        def progress(done, total):
+            if not tasks:  # what was stored before does not count in the speed
+                tasks["all"] = bar.add_task("runs", total=total, completed=done)
+            bar.update(tasks["all"], completed=done)
+
+        summary = spacecraft.campaign(
+            out,
+            runs=runs,
+            methods=chosen,
+            calibration_runs=calibration_runs,
+            chunk=chunk,
+            horizon=horizon,
+            seed=seed,
+            noise_std=noise,
+            mismatch=mismatch,
+            trained=trained,
+            executor=executor.value,
+            workers=workers,
+            address=address,
+            progress=progress,
+        )
+    console.print((out / "summary.md").read_text())
+    console.print(
+        f"[green]wrote[/] {out}/summary.md, summary.json, distributions.png, operating.png, "
+        f"chunks/ ({summary['runs_this_session']} runs in "
+        f"{summary['wall_s_this_session']:.0f} s this session)"
+    )
+
+
+def _benchmark_script(source: Path | None) -> Path:
+    """``benchmarks/run.py`` of the source checkout: ``source``, else the working directory,
+    else the checkout this package is installed from (an editable install)."""
+    roots = [source] if source is not None else [Path.cwd(), Path(__file__).resolve().parents[3]]
+    for root in roots:
+        script = Path(root) / "benchmarks" / "run.py"
+        if script.is_file():
+            return script
+    raise ConfigurationError(
+        "mirrorfdi bench runs the benchmarks of a source checkout (benchmarks/run.py); none in "
+        + ", ".join(str(r) for r in roots)
+        + ". Run it from a clone of the repository or pass --source DIR."
+    )
+
+
+@app.command()
+def bench(
+    out: Path = typer.Option(
+        Path("benchmarks/latest.json"), help="JSON file the results are merged into."
+    ),
+    only: list[str] = typer.Option(
+        None, help="Run only this section (repeatable): simulate, observer, ekf, ... ."
+    ),
+    quick: bool = typer.Option(False, help="Short horizons: a smoke run, not a measurement."),
+    repeats: int = typer.Option(3, min=1, help="Timings are the best of this many runs."),
+    source: Path = typer.Option(None, help="The source checkout (default: found)."),
+) -> None:
+    """Run the benchmarks (what `make bench` runs) and write them to OUT: throughput of the
+    simulator and the estimators against NumPy twins, filterpy and the matmul roofline."""
+    import subprocess
+
+    script = _benchmark_script(source)
+    args = [sys.executable, str(script), "--out", str(out.resolve()), "--repeats", str(repeats)]
+    args += ["--quick"] if quick else []
+    for section in only or []:
+        args += ["--only", section]
+    code = subprocess.call(args, cwd=script.parent.parent)
+    if code:
+        raise typer.Exit(code)
