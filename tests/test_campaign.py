@@ -135,7 +135,8 @@ def test_a_killed_campaign_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path)
     done = subprocess.run(_campaign_command(whole), env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     # one progress bar over the calibration and fault runs together, with its rate
-    bar = next(line for line in done.stdout.splitlines() if line.startswith("runs "))
+    said = (done.stdout + done.stderr).splitlines()  # the console writes to stderr
+    bar = next(line for line in said if line.startswith("runs "))
     assert " 5/5 " in bar and "runs/min" in bar, bar
     proc = subprocess.Popen(
         _campaign_command(killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL

@@ -18,6 +18,7 @@ ORDER = [
     "metrics",
     "plots",
     "campaign",
+    "diagnosis",
     "casestudies",
     "cli",
 ]

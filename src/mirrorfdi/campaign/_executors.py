@@ -11,6 +11,7 @@ Nothing here knows what a chunk is; `mirrorfdi.campaign.run_chunks` drives an ex
 """
 
 import os
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
@@ -129,10 +130,17 @@ class RayExecutor:
                 log_to_driver=False,
                 runtime_env={"env_vars": dict(env or {})},
             )
-            if address is None:
-                ray.init(num_cpus=workers or os.cpu_count(), **options)
-            else:
-                ray.init(address=address, **options)
+            with warnings.catch_warnings():
+                # Ray starts its services with subprocess and a preexec_fn, which runs the
+                # fork hooks: JAX's warns of a fork with its threads running, but each child
+                # runs exec at once and never reaches JAX
+                warnings.filterwarnings(
+                    "ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning
+                )
+                if address is None:
+                    ray.init(num_cpus=workers or os.cpu_count(), **options)
+                else:
+                    ray.init(address=address, **options)
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(workers, cpus) if workers else cpus
         self._remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(

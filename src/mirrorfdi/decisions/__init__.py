@@ -7,6 +7,7 @@ from ._detection import Event as Event
 from ._detection import calibrate_thresholds as calibrate_thresholds
 from ._detection import detect as detect
 from ._detection import dwell_peaks as dwell_peaks
+from ._detection import fault_windows as fault_windows
 from ._detection import fdi_statistics as fdi_statistics
 from ._detection import thresholds_from_peaks as thresholds_from_peaks
 from ._detection import trailing_minimum as trailing_minimum

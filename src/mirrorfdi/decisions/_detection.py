@@ -234,6 +234,14 @@ def dwell_peaks(
     return trailing_minimum(np.where(armed[:, None], statistic, 0.0), n).max(axis=0)
 
 
+def fault_windows(t: np.ndarray, active: np.ndarray) -> list[tuple[float, float]]:
+    """Maximal intervals (first, last sample time) where ``active`` (N,) is true."""
+    active = np.asarray(active, dtype=bool)
+    edges = np.diff(np.concatenate([[0], active.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
+
+
 def window_peaks(
     t: Float[np.ndarray, " N"],
     statistic: Float[np.ndarray, "N c"],
@@ -250,8 +258,6 @@ def window_peaks(
     $\tau$ below it) and how long that rest lasts (``"healthy_s"``, s). ``active`` (N, c) is
     the truth. With these, a detection rate and a false-alarm rate follow for every
     threshold without running anything again (`mirrorfdi.metrics.operating_curve`)."""
-    from ..metrics import fault_windows
-
     t, statistic = _check(t, statistic)
     active = np.asarray(active, dtype=bool)
     if active.shape != statistic.shape:

@@ -2,7 +2,7 @@
 and Markdown tables of them."""
 
 from ._detection import detection_metrics as detection_metrics
-from ._detection import fault_windows as fault_windows
+from ._detection import fault_windows as fault_windows  # defined in decisions
 from ._estimation import estimation_metrics as estimation_metrics
 from ._estimation import worst_interval as worst_interval
 from ._rates import operating_curve as operating_curve

@@ -14,14 +14,7 @@ is faulty.
 import numpy as np
 
 from .._core.errors import ShapeError
-
-
-def fault_windows(t: np.ndarray, active: np.ndarray) -> list[tuple[float, float]]:
-    """Maximal intervals (first, last sample time) where ``active`` (N,) is true."""
-    active = np.asarray(active, dtype=bool)
-    edges = np.diff(np.concatenate([[0], active.astype(int), [0]]))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
+from ..decisions import fault_windows
 
 
 def detection_metrics(
