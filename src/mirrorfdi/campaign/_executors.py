@@ -10,6 +10,7 @@ submits no more, which is how a campaign fails cleanly after an error.
 Nothing here knows what a chunk is; `mirrorfdi.campaign.run_chunks` drives an executor.
 """
 
+import functools
 import os
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -62,20 +63,15 @@ class LocalExecutor:
             # spawn, not fork: a forked JAX runtime can deadlock
             context = multiprocessing.get_context("spawn")
             self._pool = ProcessPoolExecutor(self.workers, mp_context=context)
-        pending, flying = iter(items), {}
-        while True:
-            while not self._stopped and len(flying) < self.workers:
-                item = next(pending, _END)
-                if item is _END:
-                    break
-                flying[self._pool.submit(task, item)] = item
-            if not flying:
-                return
-            done, _ = wait(flying, return_when=FIRST_COMPLETED)
+
+        def finished(futures):
+            done, _ = wait(futures, return_when=FIRST_COMPLETED)
             for future in done:
-                item = flying.pop(future)
                 err = future.exception()
-                yield item, (future.result() if err is None else err)
+                yield future, (future.result() if err is None else err)
+
+        submit = functools.partial(self._pool.submit, task)
+        yield from _in_flight(items, self.workers, submit, finished, lambda: self._stopped)
 
     def stop(self):
         self._stopped = True
@@ -87,6 +83,23 @@ class LocalExecutor:
 
 
 _END = object()
+
+
+def _in_flight(items, limit: int, submit, finished, stopped):
+    """``(item, outcome)`` of ``submit(item)`` for each item, at most ``limit`` in flight;
+    ``finished(handles)`` yields ``(handle, outcome)`` of some that are done. Once
+    ``stopped()``, nothing more is submitted and those in flight are drained."""
+    pending, flying = iter(items), {}
+    while True:
+        while not stopped() and len(flying) < limit:
+            item = next(pending, _END)
+            if item is _END:
+                break
+            flying[submit(item)] = item
+        if not flying:
+            return
+        for handle, outcome in finished(list(flying)):
+            yield flying.pop(handle), outcome
 
 
 class RayExecutor:
@@ -152,25 +165,19 @@ class RayExecutor:
         ray = self._ray
         self._stopped = False
         task_ref = ray.put(task)  # shipped once, not once per item
-        pending, flying = iter(items), {}
-        while True:
-            while not self._stopped and len(flying) < self.workers:
-                item = next(pending, _END)
-                if item is _END:
-                    break
-                flying[self._remote.remote(task_ref, item)] = item
-            if not flying:
-                return
-            done, _ = ray.wait(list(flying), num_returns=1)
+
+        def finished(refs):
+            done, _ = ray.wait(refs, num_returns=1)
             for ref in done:
-                item = flying.pop(ref)
                 try:
-                    outcome = ray.get(ref)
+                    yield ref, ray.get(ref)
                 except ray.exceptions.RayTaskError as err:
-                    outcome = err.as_instanceof_cause()
+                    yield ref, err.as_instanceof_cause()
                 except ray.exceptions.RayError as err:  # retries exhausted, node lost
-                    outcome = err
-                yield item, outcome
+                    yield ref, err
+
+        submit = functools.partial(self._remote.remote, task_ref)
+        yield from _in_flight(items, self.workers, submit, finished, lambda: self._stopped)
 
     def stop(self):
         self._stopped = True
