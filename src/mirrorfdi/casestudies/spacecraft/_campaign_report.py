@@ -134,7 +134,8 @@ def write_summary(
         ]
     (out / "summary.md").write_text("\n".join(text))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    title = f"{runs} random runs" + (" with model mismatch" if mismatch else "")
+    stored = len({r["run"] for r in rows})  # all of them, unless drawn from a stopped campaign
+    title = f"{stored} random runs" + (" with model mismatch" if mismatch else "")
     distribution_plot(kept, list(RUN_METRICS), title=title).savefig(
         out / "distributions.png", dpi=100
     )
