@@ -16,6 +16,7 @@ import warnings
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
+from .._core.compilation import configure_process
 from .._core.errors import ConfigurationError
 
 
@@ -31,9 +32,10 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """Tasks in this process (``workers=1``), or in ``workers`` spawned processes on this
-    machine. A worker process that dies fails the campaign; stored chunks are kept and the
-    same command resumes."""
+    """Tasks in this process (``workers=1``, with its own JAX settings), or in ``workers``
+    spawned processes on this machine, each set up by `configure_process` (float64, the
+    compilation cache). A worker process that dies fails the campaign; stored chunks are
+    kept and the same command resumes."""
 
     name = "local"
 
@@ -62,7 +64,9 @@ class LocalExecutor:
         if self._pool is None:
             # spawn, not fork: a forked JAX runtime can deadlock
             context = multiprocessing.get_context("spawn")
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=context)
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=context, initializer=configure_process
+            )
 
         def finished(futures):
             done, _ = wait(futures, return_when=FIRST_COMPLETED)
@@ -189,6 +193,7 @@ class RayExecutor:
 
 def campaign_task(task, item):
     # the name Ray gives the worker process while it runs one: ``ray::campaign_task``
+    configure_process()  # a fresh worker starts in JAX's 32-bit mode
     return task(item)
 
 

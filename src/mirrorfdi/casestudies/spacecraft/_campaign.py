@@ -202,10 +202,8 @@ class ChunkTask:
         import json
         import traceback
 
-        from ..._core.compilation import configure_process
         from ...campaign import RunFailed
 
-        configure_process()  # a fresh worker starts in JAX's 32-bit mode
         key = (json.dumps(self.settings, sort_keys=True), str(self.trained))
         if key not in _RUNNERS:
             _RUNNERS[key] = CampaignRunner(self.settings, self.trained)
