@@ -91,12 +91,14 @@ def _estimators_of(system: "SystemName", command: str) -> None:
         )
 
 
-def _only_spacecraft(system: "SystemName", given: dict) -> None:
-    """Refuse options of the spacecraft's model for another case study, by name."""
+def _only_spacecraft(system: "SystemName | str", given: dict) -> None:
+    """Refuse options of the spacecraft's model for another case study (``system``, or the
+    name of a case file's system), by name."""
     named = [f"--{k.replace('_', '-')}" for k, v in given.items() if v]
     if system is not SystemName.spacecraft and named:
+        name = system.value if isinstance(system, SystemName) else system
         raise typer.BadParameter(
-            f"{', '.join(named)}: options of the spacecraft's model, not of {system.value}."
+            f"{', '.join(named)}: options of the spacecraft's model, not of {name}."
         )
 
 

@@ -86,7 +86,7 @@ def simulate(
     import jax.numpy as jnp
 
     from .. import casestudies
-    from ..plots import trajectory_plot
+    from ._simulate import figure_and_tracking
 
     study = casestudies.get(system.value)
     scenario = _scenario_of(system, scenario)
@@ -178,19 +178,7 @@ def simulate(
         pyarrow.csv.write_csv(pa.table(columns), out / "telemetry.csv")
         np.savez_compressed(out / "truth.npz", **truth)
         written += ["telemetry.csv", "truth.npz"]
-    with console.status("Drawing trajectory.png"):
-        fig = trajectory_plot(
-            traj,
-            run.system,
-            reference=run.reference,
-            tracked=run.tracked,
-            scale=run.scale,
-            unit=run.unit,
-            input_unit=run.input_unit,
-            title=f"{system.value}, scenario {scenario}",
-        )
-        fig.savefig(out / "trajectory.png", dpi=110)
-    error = arrays["x"][:, list(run.tracked)] - run.reference
+    tracking = figure_and_tracking(run, out, f"{system.value}, scenario {scenario}", console)
     summary = {
         "system": system.value,
         "scenario": scenario,
@@ -208,9 +196,7 @@ def simulate(
         "attitude_offset_rad": None if attitude_offset is None else list(attitude_offset),
         "telemetry_rate_hz": telemetry_rate,
         "wheel_speed_noise_rad_s": wheel_speed_noise,
-        "max_abs_tracking_error": dict(
-            zip([run.system.state_names[i] for i in run.tracked], np.abs(error).max(0).tolist())
-        ),
+        "max_abs_tracking_error": tracking,
         "max_abs_input": float(np.abs(arrays["u_applied"]).max()),
         "wall_s": wall,
         "mirrorfdi_version": __version__,
@@ -279,10 +265,9 @@ def isolability(
 
         if system is not None:
             case = casestudies.get(system.value).CASE_FILE
-        given = {"outputs": outputs != 6, "window": window is not None}
-        named = [f"--{k}" for k, v in given.items() if v]
-        if named:
-            raise typer.BadParameter(f"{', '.join(named)}: options of the spacecraft's analysis.")
+        _only_spacecraft(
+            system or str(case), {"outputs": outputs != 6, "window": window is not None}
+        )
         loaded = load_case(case)
         analysed = loaded.model
     out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,6 @@ def simulate_case(
     import pyarrow.csv
 
     from .. import __version__
-    from ..plots import trajectory_plot
 
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -42,21 +41,7 @@ def simulate_case(
     columns, truth = study.operator_telemetry(run.system, traj, telemetry_every)
     pyarrow.csv.write_csv(pa.table(columns), out / "telemetry.csv")
     np.savez_compressed(out / "truth.npz", **truth)
-    with console.status("Drawing trajectory.png"):
-        trajectory_plot(
-            traj,
-            run.system,
-            reference=run.reference,
-            tracked=run.tracked,
-            scale=run.scale,
-            unit=run.unit,
-            input_unit=run.input_unit,
-            title=f"{name}, scenario {scenario}",
-        ).savefig(out / "trajectory.png", dpi=110)
-    error = arrays["x"][:, list(run.tracked)] - run.reference
-    tracking = dict(
-        zip([run.system.state_names[i] for i in run.tracked], np.abs(error).max(0).tolist())
-    )
+    tracking = figure_and_tracking(run, out, f"{name}, scenario {scenario}", console)
     summary = {
         "system": name,
         "scenario": scenario,
@@ -77,3 +62,25 @@ def simulate_case(
         f"telemetry.csv, truth.npz ({arrays['t'].size} samples, {wall:.1f} s wall; max "
         f"tracking error {worst * run.scale:.3g} {run.unit})"
     )
+
+
+def figure_and_tracking(run, out: Path, title: str, console) -> dict:
+    """Draw ``out/trajectory.png`` of a `CaseStudyRun`; return the largest tracking error of
+    each tracked state (its units)."""
+    from ..plots import trajectory_plot
+
+    traj = run.trajectory
+    with console.status("Drawing trajectory.png"):
+        trajectory_plot(
+            traj,
+            run.system,
+            reference=run.reference,
+            tracked=run.tracked,
+            scale=run.scale,
+            unit=run.unit,
+            input_unit=run.input_unit,
+            title=title,
+        ).savefig(out / "trajectory.png", dpi=110)
+    error = np.asarray(traj.x)[:, list(run.tracked)] - run.reference
+    names = [run.system.state_names[i] for i in run.tracked]
+    return dict(zip(names, np.abs(error).max(0).tolist()))
