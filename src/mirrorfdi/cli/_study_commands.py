@@ -10,6 +10,7 @@ import typer
 from .._core.errors import ConfigurationError
 from ._app import (
     SystemName,
+    _only_spacecraft,
     _output_folder,
     _positive,
     app,
@@ -95,29 +96,45 @@ def diagnose(
     file: Path = typer.Argument(
         ..., help="Telemetry: .npz (t, y, u_cmd[, wheel_speed]), .csv or .parquet."
     ),
-    system: SystemName = typer.Option(SystemName.spacecraft, help="Model of the telemetry."),
+    system: SystemName = typer.Option(
+        SystemName.spacecraft, help="Shipped case of the telemetry (or --case)."
+    ),
+    case: Path | None = typer.Option(
+        None, help="Case file (TOML) of your own system (docs/own-system.md)."
+    ),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder: report.md, diagnosis.json, figures."
     ),
-    method: Method = typer.Option(Method.md, help="Estimator: md, gd, ekf or ukf."),
-    thresholds: Path | None = typer.Option(
-        None, help="Take the thresholds from a `mirrorfdi reproduce` metrics.json."
+    method: Method | None = typer.Option(
+        None, help="Estimator: md, gd, ekf or ukf (default: the case's, else md)."
     ),
-    calibration_runs: int = typer.Option(
-        6,
+    thresholds: Path | None = typer.Option(
+        None, help="Spacecraft: take the thresholds from a `mirrorfdi reproduce` metrics.json."
+    ),
+    calibration_runs: int | None = typer.Option(
+        None,
         min=1,
-        help="Otherwise calibrate on this many fault-free simulated runs that match the file.",
+        help="Calibrate on this many fault-free simulated runs that match the file (default: "
+        "6, or the case file's [calibration] runs).",
+    ),
+    calibration_segment: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="Case: calibrate on the file's own first SECONDS, which you declare fault-free.",
+    ),
+    calibration_file: list[Path] | None = typer.Option(
+        None, help="Case: calibrate on this fault-free recording (repeat for several)."
     ),
     noise: float | None = typer.Option(
         None,
         min=0.0,
-        help="Measurement-noise std (rad, rad/s) of the calibration runs (default: estimated "
-        "from the file).",
+        help="Spacecraft: measurement-noise std (rad, rad/s) of the calibration runs "
+        "(default: estimated from the file).",
     ),
     control_rate: float | None = typer.Option(
         None,
         callback=_positive,
-        help="The control loop's rate (Hz) (default: read off the file's held commands).",
+        help="Spacecraft: the control loop's rate (Hz) (default: read off the held commands).",
     ),
     truth: Path | None = typer.Option(
         None, help="A truth.npz of `mirrorfdi simulate` on the file's samples, to score against."
@@ -125,18 +142,35 @@ def diagnose(
     calibration_cache: Path | None = typer.Option(
         None,
         callback=_output_folder,
-        help="Folder where calibrations are kept and reused by files that match the same way.",
+        help="Spacecraft: folder where calibrations are kept and reused by matching files.",
     ),
     wheel_decisions: WheelDecisions = typer.Option(
         WheelDecisions.auto,
-        help="auto: the wheel decisions rest on the tachometers' torque balance when the "
-        "file has wheel speeds; observer: always on the estimator.",
+        help="Spacecraft. auto: the wheel decisions rest on the tachometers' torque balance "
+        "when the file has wheel speeds; observer: always on the estimator.",
     ),
     trained: Path | None = typer.Option(
-        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+        None, help="Spacecraft: learned features from a `mirrorfdi train` folder."
     ),
 ) -> None:
     """Diagnose recorded telemetry: estimator, calibrated decisions, events and a report."""
+    if case is not None or system is not SystemName.spacecraft:
+        given = {
+            "thresholds": thresholds, "noise": noise, "control_rate": control_rate,
+            "calibration_cache": calibration_cache, "trained": trained,
+            "wheel_decisions": wheel_decisions is not WheelDecisions.auto,
+        }  # fmt: skip
+        _only_spacecraft(SystemName.threetank if case is None else str(case), given)
+        _diagnose_case(
+            file, out, system, case, method, calibration_runs, calibration_segment,
+            calibration_file, truth,
+        )  # fmt: skip
+        return
+    if calibration_segment is not None or calibration_file:
+        raise typer.BadParameter(
+            "--calibration-segment and --calibration-file are for a case file (--case); the "
+            "spacecraft calibrates on simulated runs that match the file."
+        )
     from .. import casestudies
 
     study = casestudies.get(system.value)
@@ -144,9 +178,9 @@ def diagnose(
         result = study.diagnose(
             file,
             out,
-            method=method.value,
+            method=(method or Method.md).value,
             thresholds=thresholds,
-            calibration_runs=calibration_runs,
+            calibration_runs=6 if calibration_runs is None else calibration_runs,
             noise_std=noise,
             control_rate=control_rate,
             truth=truth,
@@ -155,21 +189,62 @@ def diagnose(
             trained=trained,
             progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
         )
-    for e in result["events"]:
-        cleared = "still on" if e["cleared_at"] is None else f"cleared {e['cleared_at']:.2f} s"
-        console.print(
-            f"{e['channel']:>8}: detected {e['detected_at']:.2f} s, {cleared}, size {e['size']:.3g}"
-        )
+    _print_events(result)
     if not result["model"]["wheel_speeds"]:
         console.print(
             "[yellow]no wheel speeds in the file:[/] the wheels' momentum is not modelled "
             "(see report.md)"
         )
+    _print_isolated(result, out)
+
+
+def _print_events(result: dict) -> None:
+    for e in result["events"]:
+        cleared = "still on" if e["cleared_at"] is None else f"cleared {e['cleared_at']:.2f} s"
+        console.print(
+            f"{e['channel']:>8}: detected {e['detected_at']:.2f} s, {cleared}, size {e['size']:.3g}"
+        )
+
+
+def _print_isolated(result: dict, out: Path) -> None:
     isolated = ", ".join(result["isolated"]) or "none"
     console.print(
         f"isolated: {isolated}; [green]wrote[/] {out}/report.md, diagnosis.json, estimates.npz, "
         "estimates.png, events.png"
     )
+
+
+def _diagnose_case(file, out, system, case, method, runs, segment, files, truth) -> None:
+    """`diagnose` of a case file (``case``, or the shipped case study ``system``'s)."""
+    import dataclasses
+
+    from .. import casestudies
+    from ..diagnosis import calibration_settings, diagnose, load_case
+
+    path = casestudies.get(system.value).CASE_FILE if case is None else case
+    loaded = load_case(path)
+    cal = calibration_settings(loaded)
+    if runs is not None:
+        cal = dataclasses.replace(cal, runs=runs, files=(), segment_s=None)
+    if files:
+        cal = dataclasses.replace(cal, files=tuple(files), segment_s=None)
+        for f in files:
+            if not f.is_file():
+                raise typer.BadParameter(f"--calibration-file {f}: no such file.")
+    if segment is not None:
+        cal = dataclasses.replace(cal, segment_s=segment)
+    with console.status("Reading the telemetry") as status:
+        result = diagnose(
+            loaded,
+            file,
+            out,
+            method=None if method is None else method.value,
+            truth=truth,
+            calibration=cal,
+            progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),
+        )
+    _print_events(result)
+    _print_isolated(result, out)
 
 
 @app.command()

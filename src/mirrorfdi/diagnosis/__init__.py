@@ -1,7 +1,23 @@
-"""Diagnosis for any model: the case file that describes a user's system (`load_case`) and,
-from it, what the generic commands run (`nominal_run`)."""
+"""Diagnosis for any model: the case file that describes a user's system (`load_case`),
+the estimator built from it without training (`build_estimator`), and the diagnosis of a
+recorded file (`diagnose`: estimates, calibrated thresholds, events, report)."""
 
 from ._case import Case as Case
 from ._case import CaseError as CaseError
 from ._case import load_case as load_case
 from ._case import nominal_run as nominal_run
+from ._diagnose import calibrate as calibrate
+from ._diagnose import channels as channels
+from ._diagnose import diagnose as diagnose
+from ._diagnose import perturbed as perturbed
+from ._diagnose import read_case_telemetry as read_case_telemetry
+from ._diagnose import simulated_record as simulated_record
+from ._estimator import CaseEstimator as CaseEstimator
+from ._estimator import adaptation_gains as adaptation_gains
+from ._estimator import build_estimator as build_estimator
+from ._settings import CalibrationSettings as CalibrationSettings
+from ._settings import DecisionSettings as DecisionSettings
+from ._settings import EstimatorSettings as EstimatorSettings
+from ._settings import calibration_settings as calibration_settings
+from ._settings import decision_settings as decision_settings
+from ._settings import estimator_settings as estimator_settings

@@ -51,6 +51,7 @@ _TABLES = {
     "noise": {"outputs"},
     "estimator": None,  # read by the diagnosis layer; any keys
     "decisions": None,
+    "calibration": None,
     "case": None,
 }
 

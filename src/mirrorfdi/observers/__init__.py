@@ -6,10 +6,13 @@ from ._contraction import ContractionDesign as ContractionDesign
 from ._contraction import contraction_rates as contraction_rates
 from ._contraction import design_observer_gain as design_observer_gain
 from ._features import AbstractFeatures as AbstractFeatures
+from ._features import ChannelConstants as ChannelConstants
+from ._features import ChannelInputAndBias as ChannelInputAndBias
 from ._features import Constant as Constant
 from ._features import InputAndBias as InputAndBias
 from ._features import OnInputs as OnInputs
 from ._features import Rescaled as Rescaled
+from ._features import channel_mask as channel_mask
 from ._kalman import AugmentedEKF as AugmentedEKF
 from ._kalman import AugmentedUKF as AugmentedUKF
 from ._kalman import KalmanState as KalmanState

@@ -108,3 +108,65 @@ class OnInputs(AbstractFeatures):
         if self.inputs == tuple(range(first, first + len(self.inputs))):
             return self.features(x_hat, u[first : first + len(self.inputs)])  # no gather
         return self.features(x_hat, u[jnp.asarray(self.inputs)])
+
+
+class ChannelInputAndBias(AbstractFeatures):
+    r"""$\phi = (u_{k_1}, s_1, \dots, u_{k_m}, s_m)$: per actuator channel $j$ its own input
+    $u_{k_j}$ and a constant of that channel's scale $s_j$ (units of $u$), two features per
+    channel, for a block-diagonal mask (`channel_mask`) that gives channel $j$ its pair.
+
+    It is $s_j\,(u_{k_j} / s_j,\ 1)$: on its pair, a loss of effectiveness has weight
+    $\eta_j - 1$ and a bias $b_j$ weight $b_j / s_j$, dimensionless whatever the input's
+    units, so that one mirror map's constants serve every model.
+    """
+
+    inputs: tuple[int, ...] = eqx.field(static=True)
+    scale: Float[Array, " m"]
+
+    def __init__(self, inputs, scale):
+        self.inputs = tuple(int(i) for i in inputs)
+        scale = jnp.asarray(scale, dtype=float)
+        if scale.shape != (len(self.inputs),):
+            raise ConfigurationError(
+                f"scale needs one value per channel, shape ({len(self.inputs)},); got "
+                f"shape {scale.shape}."
+            )
+        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
+            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
+        self.scale = scale
+
+    @property
+    def n_features(self) -> int:
+        return 2 * len(self.inputs)
+
+    def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
+        del x_hat
+        return jnp.stack([u[jnp.asarray(self.inputs)], self.scale], axis=1).reshape(-1)
+
+
+class ChannelConstants(AbstractFeatures):
+    r"""$\phi = (s_1, \dots, s_q)$: one constant per channel, of that channel's scale (a
+    sensor fault's units), for the identity mask: channel $j$'s weight is its bias over
+    $s_j$."""
+
+    scale: Float[Array, " q"]
+
+    def __init__(self, scale):
+        scale = jnp.atleast_1d(jnp.asarray(scale, dtype=float))
+        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
+            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
+        self.scale = scale
+
+    @property
+    def n_features(self) -> int:
+        return int(self.scale.shape[0])
+
+    def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
+        del x_hat, u
+        return self.scale
+
+
+def channel_mask(n_channels: int, per_channel: int) -> Float[Array, "n_features n_channels"]:
+    """The block-diagonal mask of features that come ``per_channel`` to a channel, in
+    channel order (`ChannelInputAndBias`: 2, `ChannelConstants`: 1)."""
+    return jnp.kron(jnp.eye(n_channels), jnp.ones((per_channel, 1)))

@@ -24,7 +24,7 @@ an irregular sample rate.
 import dataclasses
 import re
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -143,7 +143,7 @@ def _refuse_unknown_columns(path, names, inputs, signals):
                 )
 
 
-def _read_table(path, system, signals):
+def _read_table(path, system, signals, columns=None):
     import pyarrow.csv
     import pyarrow.parquet
 
@@ -154,7 +154,7 @@ def _read_table(path, system, signals):
             table = pyarrow.parquet.read_table(path)
     except Exception as err:  # pyarrow raises its own error types per format
         raise ValueError(f"cannot read telemetry {path}: {err}") from err
-    outputs, inputs = telemetry_columns(system)
+    time, outputs, inputs = ("t", *telemetry_columns(system)) if columns is None else columns
     # spaces around a name are an export's, not the name's
     table = table.rename_columns([c.strip() for c in table.column_names])
     names = table.column_names
@@ -166,15 +166,16 @@ def _read_table(path, system, signals):
             f"telemetry {path} has no data rows (a header with the columns {names} and "
             "nothing under it)."
         )
-    _refuse_unknown_columns(path, names, inputs, signals)
+    if columns is None:  # with the case's own names, any other column is the user's
+        _refuse_unknown_columns(path, names, inputs, signals)
     found = set(names)
-    absent = [c for c in ["t", *outputs, *inputs] if c not in found]
+    absent = [c for c in [time, *outputs, *inputs] if c not in found]
     if absent:
         hint = ""
         if len(names) == 1 and any(sep in names[0] for sep in ";\t|"):
             hint = " Its one column looks like several: are they separated by commas?"
         raise ValueError(
-            f"telemetry {path} lacks the columns {absent}; expected t (s), the outputs "
+            f"telemetry {path} lacks the columns {absent}; expected {time} (s), the outputs "
             f"{outputs} and the commanded inputs {inputs}; it has {table.column_names}.{hint}"
         )
 
@@ -198,7 +199,7 @@ def _read_table(path, system, signals):
             )
         if have:
             extra[name] = np.stack([col(c) for c in wanted], axis=1)
-    return table.column("t").to_numpy(zero_copy_only=False), y, u, "u_cmd", None, extra
+    return table.column(time).to_numpy(zero_copy_only=False), y, u, "u_cmd", None, extra
 
 
 def _seconds(t: np.ndarray, path) -> tuple[np.ndarray, float]:
@@ -239,9 +240,12 @@ def read_telemetry(
     *,
     max_gap: float = 1.0,
     signals: Mapping[str, int] | None = None,
+    columns: tuple[str, Sequence[str], Sequence[str]] | None = None,
 ) -> Telemetry:
     """Read and check telemetry (``.npz``, ``.csv`` or ``.parquet``) for ``system``, with
-    the optional ``signals`` (name: width) when the file has them."""
+    the optional ``signals`` (name: width) when the file has them. ``columns`` (time,
+    outputs, inputs) names a table's columns instead of the default names (a case file's
+    ``[telemetry]``); other columns are then ignored."""
     path = Path(path)
     signals = dict(signals or {})
     if not path.is_file():
@@ -250,7 +254,7 @@ def read_telemetry(
     if suffix == ".npz":
         t, y, u, kind, truth, extra = _read_npz(path, system, signals)
     elif suffix in (".csv", ".parquet"):
-        t, y, u, kind, truth, extra = _read_table(path, system, signals)
+        t, y, u, kind, truth, extra = _read_table(path, system, signals, columns)
     else:
         raise ValueError(f"telemetry {path}: expected a .npz, .csv or .parquet file.")
     if t.ndim != 1:
@@ -279,9 +283,9 @@ def read_telemetry(
     delta = check_fixed_rate(t, f"telemetry {path}", precision)
     if precision > np.finfo(float).eps:  # stored in single precision: on the grid it meant
         t = t[0] + delta * np.arange(len(t))
-    columns = {"y": (y, system.output_names), "u": (u, system.input_names)}
-    columns |= {k: (a, signal_columns(k, a.shape[1])) for k, a in extra.items()}
-    for what, (a, labels) in columns.items():
+    named = {"y": (y, system.output_names), "u": (u, system.input_names)}
+    named |= {k: (a, signal_columns(k, a.shape[1])) for k, a in extra.items()}
+    for what, (a, labels) in named.items():
         infinite = np.isinf(a)
         if infinite.any():
             k, j = np.argwhere(infinite)[0]

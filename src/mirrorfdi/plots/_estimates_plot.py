@@ -59,14 +59,14 @@ def estimates_plot(
     ax.legend(loc="upper right", fontsize="small")
 
     ax = axes[1, 0]
-    if truth is not None:
+    if truth is not None and truth.get("x") is not None:
         err = estimates["x_hat"] - truth["x"]
         for i in range(system.n_sensor_faults):
             ax.plot(t, scale * err[:, i], color=f"C{i}", label=system.state_names[i])
         ax.set_title(r"state-estimate error $\hat x - x$")
         ax.legend(loc="upper right", fontsize="small")
     else:
-        ax.set_title("state-estimate error: no truth (telemetry)")
+        ax.set_title("state-estimate error: no true state")
     ax.set_ylabel("error" + s_lab)
     ax.set_xlabel("time (s)")
 

@@ -37,6 +37,7 @@ __all__ = [
     "measurement_noise",
     "nominal_samples",
     "operator_telemetry",
+    "random_scenario",
     "run_scenario",
     "scenario",
     "signed_root",
@@ -113,6 +114,29 @@ def scenario(name: str) -> FaultScenario:
         effectiveness={0: loss_of_effectiveness(0.6, 600.0)},
         sensor={2: step(0.02, 900.0, 1500.0)},
     )
+
+
+def random_scenario(seed: int) -> tuple[FaultScenario, dict]:
+    """A pump's loss and a sensor's bias at once, drawn from ``seed``: pump j (either) at
+    eta in U(0.5, 0.8) from U(300, 900) s on; level sensor i (any) biased by +-U(1, 3) cm
+    from U(300, 1000) s for U(300, 600) s. Returns the scenario and what was drawn."""
+    rng = np.random.default_rng(seed)
+    pump, eta, onset = int(rng.integers(2)), rng.uniform(0.5, 0.8), rng.uniform(300, 900)
+    level = int(rng.integers(3))
+    bias = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.01, 0.03))
+    start = rng.uniform(300, 1000)
+    end = start + rng.uniform(300, 600)
+    drawn = {
+        "pump": pump, "eta": float(eta), "pump_onset_s": float(onset), "level": level,
+        "bias_m": bias, "bias_window_s": [float(start), float(end)],
+    }  # fmt: skip
+    chosen = FaultScenario.build(
+        2,
+        3,
+        effectiveness={pump: loss_of_effectiveness(float(eta), float(onset))},
+        sensor={level: step(bias, float(start), float(end))},
+    )
+    return chosen, drawn
 
 
 def initial_state(controller: LevelController | None = None) -> State:

@@ -1,0 +1,283 @@
+r"""The diagnosis of a recorded file for any case (`diagnose`): read it by the case's column
+names and units, observe it, calibrate thresholds on fault-free data, decide, and write
+``diagnosis.json``, ``estimates.npz``, ``report.md``, ``estimates.png`` and ``events.png``.
+
+The statistics are those of the spacecraft's diagnosis (`mirrorfdi.decisions`):
+$|1 - \hat\eta_j|$ for an actuator channel, $|\hat f_{s,j}|$ for a sensor channel; a
+threshold is the margin times the $(1 - \alpha)$ quantile of the fault-free records'
+dwell-held peaks, never below the channel's floor. Fault-free data come from one of three
+sources (`CalibrationSettings`), in this order of preference when several are given: the
+file's own first seconds (``segment_s``, the user's word that they are fault-free), recorded
+fault-free files, simulated runs of the case's closed loop.
+"""
+
+import dataclasses
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ._case import Case, CaseError, nominal_run
+from ._estimator import CaseEstimator, build_estimator
+from ._settings import (
+    CalibrationSettings,
+    calibration_settings,
+    decision_settings,
+    estimator_settings,
+)
+
+#: What estimates.npz holds.
+SAVED_ESTIMATES = ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
+
+
+def channels(model) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Channel names (actuators, then sensors) and their kinds."""
+    names = tuple(model.actuator_fault_names) + tuple(model.sensor_fault_names)
+    kinds = ("actuator",) * model.n_actuator_faults + ("sensor",) * model.n_sensor_faults
+    return names, kinds
+
+
+def read_case_telemetry(case: Case, path):
+    """The file at ``path`` read with the case's column names (``[telemetry]``), in the
+    model's units (each column times its ``scale``), its rate checked against ``rate_hz``."""
+    from ..observers import read_telemetry
+
+    tel = read_telemetry(
+        path, case.model, columns=(case.time_column, case.output_columns, case.input_columns)
+    )
+    y, u = tel.y.copy(), tel.u.copy()
+    for j, c in enumerate(case.output_columns):
+        y[:, j] *= case.column_scale.get(c, 1.0)
+    for j, c in enumerate(case.input_columns):
+        u[:, j] *= case.column_scale.get(c, 1.0)
+    if case.rate_hz is not None and abs(1.0 / tel.sample_step - case.rate_hz) > 1e-6 * case.rate_hz:
+        raise ValueError(
+            f"telemetry {path} is sampled at {1.0 / tel.sample_step:.9g} Hz; the case file "
+            f"{case.path} expects {case.rate_hz:g} Hz ([telemetry] rate_hz)."
+        )
+    return dataclasses.replace(tel, y=y, u=u)
+
+
+def perturbed(model, tolerance: float, rng: np.random.Generator):
+    """``model`` with every floating-point parameter (array or float field) times
+    $1 + \\epsilon$, $\\epsilon$ uniform in [-``tolerance``, ``tolerance``] per entry: a
+    plant that differs from the model (its structure, integer and static fields kept)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    if tolerance == 0.0:
+        return model
+    params, static = eqx.partition(model, lambda a: eqx.is_inexact_array(a) or isinstance(a, float))
+    leaves, tree = jax.tree.flatten(params)
+    spread = [a * (1.0 + tolerance * rng.uniform(-1, 1, np.shape(a))) for a in leaves]
+    spread = [float(v) if isinstance(a, float) else jnp.asarray(v) for a, v in zip(leaves, spread)]
+    return eqx.combine(jax.tree.unflatten(tree, spread), static)
+
+
+def simulated_record(case: Case, n_samples: int, every: int, seed: int, tolerance: float):
+    """One fault-free closed-loop run of the case (noise ``[noise]``, plant parameters
+    spread by ``tolerance``), sampled every ``every`` steps: (t, y, u)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..simulation import Noise, simulate
+    from ..systems import FaultScenario
+
+    model = case.model
+    plant = perturbed(model, tolerance, np.random.default_rng(seed))
+    traj = simulate(
+        plant,
+        case.controller,
+        FaultScenario.healthy(model.n_actuator_faults, model.n_sensor_faults),
+        jnp.asarray(case.initial_state),
+        dt=case.dt,
+        n_steps=(n_samples - 1) * every,
+        save_every=every,
+        noise=Noise(
+            measurement_std=jnp.asarray(case.noise_std), process_std=jnp.zeros(model.n_states)
+        ),
+        key=jax.random.key(seed),
+    ).raise_if_diverged()
+    return np.asarray(traj.t), np.asarray(traj.y), np.asarray(traj.u_cmd)
+
+
+def statistics(r: dict) -> np.ndarray:
+    from ..decisions import fdi_statistics
+
+    return fdi_statistics(r["eta_hat"], r["fs_hat"])
+
+
+def calibrate(
+    est: CaseEstimator, tel, cal: CalibrationSettings, say: Callable[[str], None]
+) -> tuple[object, str]:
+    """Thresholds (`mirrorfdi.decisions.Calibration`) from the fault-free data of ``cal``
+    for a record like ``tel``, and a sentence saying what they came from."""
+    from ..decisions import dwell_peaks, thresholds_from_peaks
+
+    case, d = est.case, est.decisions
+    step = tel.sample_step
+    records = []
+    if cal.segment_s is not None:
+        keep = tel.t <= tel.t[0] + cal.segment_s
+        if cal.segment_s <= d.arm_after_s + d.dwell_s:
+            raise CaseError(
+                f"case file {case.path}: [calibration] segment_s = {cal.segment_s:g} s ends "
+                f"before the alarms are armed ({d.arm_after_s:g} s) and a dwell has passed."
+            )
+        records.append((tel.t[keep], tel.y[keep], tel.u[keep]))
+        what = f"the file's first {cal.segment_s:g} s, declared fault-free"
+    elif cal.files:
+        for f in cal.files:
+            other = read_case_telemetry(case, f)
+            if abs(other.sample_step - step) > 1e-6 * step:
+                raise ValueError(
+                    f"calibration file {f} is sampled every {other.sample_step:.9g} s, the "
+                    f"diagnosed file every {step:.9g} s: thresholds hold at one rate."
+                )
+            records.append((other.t, other.y, other.u))
+        what = f"{len(cal.files)} fault-free recorded files"
+    else:
+        every = round(step / case.dt)
+        if every < 1 or abs(every * case.dt - step) > 1e-6 * step:
+            raise ValueError(
+                f"telemetry {tel.path} is sampled every {step:.9g} s, not a whole number of "
+                f"the case's steps dt_s = {case.dt:g} s: the calibration runs could not be "
+                "sampled like it."
+            )
+        for i in range(cal.runs):
+            say(f"calibrating: fault-free run {i + 1} of {cal.runs}")
+            records.append(
+                simulated_record(case, len(tel.t), every, cal.seed + i, cal.plant_tolerance)
+            )
+        spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
+        what = f"{cal.runs} fault-free simulated runs of the case's closed loop{spread}"
+    peaks = []
+    for t, y, u in records:
+        r = est.observe(t, y, u)
+        peaks.append(dwell_peaks(t, statistics(r), dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s))
+    calibration = thresholds_from_peaks(
+        np.asarray(peaks),
+        false_alarm_rate=d.false_alarm_rate_per_run,
+        margin=d.margin,
+        floor=d.floor(case.model.n_actuator_faults, est.sensor_scale),
+        dwell=d.dwell_s,
+        arm_after=d.arm_after_s,
+    )
+    return calibration, what
+
+
+def _truth(path: Path | None, tel):
+    truth = tel.truth
+    if path is not None:
+        try:
+            with np.load(path) as data:
+                truth = {k: np.asarray(data[k], dtype=float) for k in ("t", "eta", "fa", "fs")}
+                truth["x"] = np.asarray(data["x"], dtype=float) if "x" in data else None
+        except (OSError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"{path} is not a truth file (arrays t, eta, fa, fs as `mirrorfdi simulate` "
+                f"writes in truth.npz): {err}"
+            ) from err
+        if truth["t"].shape != tel.t.shape or not np.allclose(truth["t"], tel.t, atol=1e-9):
+            raise ValueError(
+                f"the truth {path} is not on the telemetry's samples: {truth['t'].size} samples "
+                f"against {tel.t.size}."
+            )
+    return truth
+
+
+def diagnose(
+    case: Case,
+    path: Path,
+    out: Path,
+    *,
+    method: str | None = None,
+    truth: Path | None = None,
+    calibration: CalibrationSettings | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Diagnose the telemetry at ``path`` for ``case`` (module docstring); write the
+    results into ``out`` and return diagnosis.json's content. ``calibration`` replaces the
+    case file's ``[calibration]``; ``truth`` is a truth.npz on the file's samples to score
+    against."""
+    from ..decisions import detect
+    from ..metrics import detection_metrics
+    from ..plots import estimates_plot, event_timeline_plot
+
+    say = progress or (lambda _msg: None)
+    settings = estimator_settings(case, method)
+    decisions = decision_settings(case, settings.rate)
+    cal = calibration_settings(case) if calibration is None else calibration
+    tel = read_case_telemetry(case, path)
+    span = float(tel.t[-1] - tel.t[0])
+    if span <= decisions.arm_after_s + decisions.dwell_s:
+        raise ValueError(
+            f"telemetry {path} spans {span:.6g} s; the alarms are armed after "
+            f"{decisions.arm_after_s:g} s (the estimator's start transient, [decisions] "
+            "arm_after_s): a diagnosis needs a longer file."
+        )
+    say("designing the observer along a nominal run")
+    est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
+    model = case.model
+    names, kinds = channels(model)
+    calib, source = calibrate(est, tel, cal, say)
+    say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
+    r = est.observe(tel.t, tel.y, tel.u)
+    det = detect(
+        r["t"],
+        statistics(r),
+        calib.threshold,
+        dwell=decisions.dwell_s,
+        clear_after=decisions.clear_after_s,
+        arm_after=float(r["t"][0]) + decisions.arm_after_s,
+        channels=names,
+        kinds=kinds,
+        estimate=np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1),
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
+    true = _truth(truth, tel)
+    metrics, active = None, np.zeros_like(det.alarm)
+    if true is not None:
+        active = np.concatenate([(true["eta"] != 1.0) | (true["fa"] != 0.0), true["fs"] != 0.0],
+                                axis=1)  # fmt: skip
+        metrics = detection_metrics(
+            r["t"], alarm=det.alarm, active=active, channels=names, events=det.events,
+            grace=decisions.grace_s,
+        )  # fmt: skip
+    result = {
+        "case": case.name,
+        "case_file": str(case.path),
+        "telemetry": str(path),
+        "samples": len(tel.t),
+        "sample_step_s": tel.sample_step,
+        "missing_samples": int(r["missing"].sum()),
+        "method": est.method,
+        "estimator": settings.to_json() | {"built": est.info},
+        "decisions": decisions.to_json(),
+        "thresholds": dict(zip(names, calib.threshold.tolist())),
+        "threshold_source": source,
+        "calibration": calib.to_json(names),
+        "events": [e.to_json() for e in det.events],
+        "isolated": [n for n, on in zip(names, det.alarm.any(axis=0)) if on],
+        "first_alarm_s": det.first_alarm_s(),
+        "metrics": metrics,
+    }
+    shown = case.raw.get("case", {})
+    estimates_plot(
+        model, r, true,
+        eta_hat=r["eta_hat"], scale=float(shown.get("display_scale", 1.0)),
+        unit=str(shown.get("output_unit", "")), input_unit=str(shown.get("input_unit", "")),
+        title=f"diagnosis of {Path(path).name} ({est.method.upper()})",
+    ).savefig(out / "estimates.png", dpi=100)  # fmt: skip
+    event_timeline_plot(
+        r["t"], {est.method.upper(): det.alarm}, active, names,
+        title=f"alarms: {Path(path).name}",
+    ).savefig(out / "events.png", dpi=100)  # fmt: skip
+    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
+    from ._report import diagnosis_report
+
+    (out / "report.md").write_text(diagnosis_report(result))
+    return result

@@ -1,0 +1,258 @@
+r"""The estimator of a case that ships no trained one: fixed features, an LMI gain, and
+adaptation gains that follow from the model.
+
+Features, per channel (`AdaptiveObserver` masks): an actuator channel $j$ sees its own
+input and a constant, $\phi_{a,j} = s_j\,(u_j / u_{s,j},\ 1)$, a sensor channel a constant
+$\phi_{s,j} = \sigma_j$, where $u_{s,j}$ and $s_j = u_{s,j}$ are the input's scale and
+$\sigma_j$ the sensor channel's (`EstimatorSettings`). A fault of its channel's scale then
+has weight 1, so one elastic-net map serves every model, and $w = \eta_j - 1$ on the input
+feature is a loss of effectiveness.
+
+Gain $L$ and metric $M$: the contraction LMI along a nominal run (`design_observer_gain`)
+at the case's rate $\lambda$. Adaptation gains: with the error $e = x - \hat x$ quasi-static
+under a fault-estimate error $\delta$, the linearised loop gives
+
+$$e = -(A - LC)^{-1} G_j \delta_j,\qquad
+\dot\delta_j = -\gamma_{a,j}\,\|\phi_{a,j}\|^2\,k_{a,j}\,\delta_j,\quad
+k_{a,j} = -G_j^T M L C (A - LC)^{-1} G_j,$$
+
+and for a sensor channel ($r = C e + E_j \delta_j$, $e = (A - LC)^{-1} L E_j \delta_j$)
+$k_{s,j} = E_j^T (I + C (A - LC)^{-1} L) E_j$. $\gamma_j = \rho / (k_j \overline{\|\phi_j\|^2})$,
+$k_j$ the median over the nominal samples, sets a channel's adaptation rate to $\rho$: for
+the actuators by default $\lambda / 4$, the rate at which the second-order loop of state
+error and weight error is critically damped; for the sensors 40 times slower
+(`SENSOR_RATE_RATIO`: a constant bias and an offset of the state estimate look alike in
+steady state, and a fast sensor law takes up input faults as biases). A $k_j$ near zero
+is a channel whose constant fault the outputs cannot tell from a state offset in steady
+state; it is held at a tenth of the largest.
+"""
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._core.errors import DivergenceError
+from ._case import Case
+from ._settings import DecisionSettings, EstimatorSettings
+
+#: RK4 steps are no longer than this share of the fastest time constant of the error
+#: dynamics $A - LC$ along the nominal run (h |eig| <= 0.5: RK4's error per step below
+#: 3e-4 of the mode's own change).
+STEP_SHARE = 0.5
+
+
+def _rms(a, axis=0):
+    return np.sqrt(np.mean(np.square(a), axis=axis))
+
+
+def _linearised(model, xs, us):
+    from ..observers._contraction import _jacobians
+
+    a, c = _jacobians(model, xs, us)
+    g = np.asarray(jax.vmap(model.actuator_fault_map)(jnp.asarray(xs)))
+    return a, c, g
+
+
+def adaptation_gains(model, design, xs, us, phi_a2, phi_s2, rate, sensor_rate):
+    r"""$\gamma_a$ (m,), $\gamma_s$ (q,) and the loop gains $k_a$, $k_s$ of the module
+    docstring, at the nominal samples ``xs`` (N, n), ``us`` (N, m), for features of mean
+    squared norm ``phi_a2`` (m,), ``phi_s2`` (q,), adapting at ``rate`` (1/s)."""
+    a, c, g = _linearised(model, xs, us)
+    lg, mg = np.asarray(design.gain), np.asarray(design.metric)
+    e = np.asarray(model.sensor_fault_matrix())
+    ka, ks = [], []
+    for ak, ck, gk in zip(a, c, g):
+        closed_inv = np.linalg.inv(ak - lg @ ck)
+        ka.append(np.diag(-gk.T @ mg @ lg @ ck @ closed_inv @ gk))
+        ks.append(np.diag(e.T @ (np.eye(ck.shape[0]) + ck @ closed_inv @ lg) @ e))
+    ka, ks = np.median(ka, axis=0), np.median(ks, axis=0)
+    for k in (ka, ks):
+        k[:] = np.maximum(k, 0.1 * k.max()) if k.size and k.max() > 0 else 1.0
+    return rate / (ka * phi_a2), sensor_rate / (ks * phi_s2), ka, ks
+
+
+@dataclasses.dataclass(frozen=True)
+class CaseEstimator:
+    """A case's estimator, built once (`build_estimator`) and run on any record
+    (`observe`). ``info`` says what it was built from, for the report."""
+
+    case: Case
+    settings: EstimatorSettings
+    decisions: DecisionSettings
+    observer: object  # AdaptiveObserver or an augmented Kalman filter, x_hat0 set per record
+    input_scale: np.ndarray
+    sensor_scale: np.ndarray
+    info: dict
+
+    @property
+    def method(self) -> str:
+        return self.settings.method
+
+    def initial_state(self, y0) -> np.ndarray:
+        """The state whose outputs are nearest ``y0`` (Gauss-Newton from the case's initial
+        state, least-norm steps): the whole state when the outputs determine it."""
+        model = self.case.model
+        x = jnp.asarray(self.case.initial_state, dtype=float)
+        y0 = jnp.asarray(y0, dtype=float)
+        for _ in range(8):
+            r = y0 - model.h(x)
+            step = jnp.linalg.lstsq(jax.jacfwd(model.h)(x), r)[0]
+            x = x + step
+            if float(jnp.linalg.norm(step)) <= 1e-12 * (1.0 + float(jnp.linalg.norm(x))):
+                break
+        return np.asarray(x)
+
+    def observe(self, t, y, u) -> dict[str, np.ndarray]:
+        """The estimates on one record (t (N,) s, y (N, p), u (N, m) in the model's units),
+        with eta_hat and the excitation (N, m) of every faulty input."""
+        from ..decisions import effectiveness, excitation
+        from ..observers import observe_telemetry
+
+        model = self.case.model
+        complete = np.isfinite(y).all(axis=1)
+        obs = eqx.tree_at(
+            lambda o: o.x_hat0,
+            self.observer,
+            jnp.asarray(self.initial_state(y[int(np.argmax(complete))])),
+        )
+        try:
+            run = observe_telemetry(model, obs, t, y, u)
+            run = run.raise_if_diverged()
+        except DivergenceError as err:
+            raise DivergenceError(
+                f"{err} Check the telemetry's units against the case file's model (and its "
+                "[telemetry] scale)."
+            ) from err
+        out = run.arrays()
+        d = self.decisions
+        faulty = np.asarray(run.u)[:, list(model.actuator_fault_inputs)]
+        window = {"window": d.eta_window_s, "smooth": d.eta_smooth_s}
+        # the excitation gate is per channel; effectiveness takes one bound, so gate per column
+        out["eta_hat"] = np.stack(
+            [
+                effectiveness(
+                    out["t"], faulty[:, [j]], out["fa_hat"][:, [j]],
+                    min_excitation=float(d.min_excitation[j]), **window,
+                )[:, 0]
+                for j in range(model.n_actuator_faults)
+            ],
+            axis=1,
+        ).reshape(len(out["t"]), model.n_actuator_faults)  # fmt: skip
+        out["excitation"] = excitation(out["t"], faulty, **window)
+        return out
+
+
+def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
+    r"""The augmented filters' diagonals, over $z = (x, \eta, f_s)$: the spacecraft's tuned
+    values (`mirrorfdi.casestudies.spacecraft.KALMAN`) in units of the case's scales and
+    rate, a start, not a tuned choice: $P_0$ = (1e-2 x)^2, 1e-2, (0.1 sigma)^2; random
+    walks per s q = lambda (1e-4 x)^2, 2e-3 lambda, lambda sigma^2 / 5."""
+    from ..observers import AugmentedEKF, AugmentedUKF
+
+    m = case.model.n_actuator_faults
+    lam = s.rate
+    p0 = np.concatenate([(1e-2 * x_scale) ** 2, np.full(m, 1e-2), (0.1 * sensor_scale) ** 2])
+    q = np.concatenate(
+        [lam * (1e-4 * x_scale) ** 2, np.full(m, 2e-3 * lam), lam * sensor_scale**2 / 5.0]
+    )
+    r = np.maximum(noise, 1e-3 * sensor_scale) ** 2  # a filter needs R > 0
+    cls = AugmentedEKF if s.method == "ekf" else AugmentedUKF
+    return cls(
+        x_hat0=jnp.asarray(case.initial_state), P0=jnp.asarray(p0), q=jnp.asarray(q),
+        R=jnp.asarray(r),
+    )  # fmt: skip
+
+
+def build_estimator(
+    case: Case, settings: EstimatorSettings, decisions: DecisionSettings, nominal, sample_step
+) -> CaseEstimator:
+    """The estimator of ``settings.method`` for ``case``, its scales and gains from the
+    fault-free closed loop ``nominal`` (a `Trajectory` at the operating points), integrating
+    records sampled every ``sample_step`` s."""
+    from ..adaptation import ElasticNet
+    from ..observers import (
+        AdaptiveObserver,
+        ChannelConstants,
+        ChannelInputAndBias,
+        channel_mask,
+        design_observer_gain,
+    )
+
+    model = case.model
+    s = settings
+    xs, us, ys = (np.asarray(a) for a in (nominal.x, nominal.u_cmd, nominal.y))
+    m, q = model.n_actuator_faults, model.n_sensor_faults
+    u_rms = _rms(us[:, list(model.actuator_fault_inputs)])
+    input_scale = s.input_scale if s.input_scale is not None else np.where(u_rms > 0, u_rms, 1.0)
+    y_rms = _rms(ys)
+    e = np.abs(np.asarray(model.sensor_fault_matrix()))
+    fallback = 1e-3 * np.maximum(e.T @ y_rms, 1e-9)  # no noise given: a thousandth of the signal
+    sensor_scale = (
+        s.sensor_scale
+        if s.sensor_scale is not None
+        else np.where(case.noise_std @ e > 0, 10.0 * (case.noise_std @ e), fallback)
+    )
+    info = {
+        "input_scale": dict(zip(model.actuator_fault_names, input_scale.tolist())),
+        "sensor_scale": dict(zip(model.sensor_fault_names, sensor_scale.tolist())),
+        "nominal_samples": int(len(xs)),
+    }
+    design = design_observer_gain(model, xs, us, rate=s.rate)
+    a, c, _ = _linearised(model, xs, us)
+    fastest = max(float(np.abs(np.linalg.eigvals(ak - design.gain @ ck)).max()) for ak, ck in
+                  zip(a, c))  # fmt: skip
+    substeps = s.substeps or max(1, math.ceil(sample_step * max(fastest, s.rate) / STEP_SHARE))
+    info |= {
+        "contraction_rate_per_s": s.rate,
+        "contraction_achieved_per_s": design.achieved_rate,
+        "fastest_error_mode_per_s": fastest,
+        "substeps": substeps,
+    }
+    if s.method in ("ekf", "ukf"):
+        x_scale = np.maximum(_rms(xs), 1e-9)
+        obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
+        return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)
+
+    # channel j: its own input and a constant of its scale; sensor j: a constant of its
+    # scale. Mean squared norms along the nominal run, for the gain rule.
+    faulty = list(model.actuator_fault_inputs)
+    phi_a = ChannelInputAndBias(faulty, input_scale)
+    phi_s = ChannelConstants(sensor_scale)
+    phi_a2 = np.mean(us[:, faulty] ** 2, axis=0) + input_scale**2
+    gamma_a, gamma_s, ka, ks = adaptation_gains(
+        model, design, xs, us, phi_a2, sensor_scale**2, s.adaptation_rate,
+        s.sensor_adaptation_rate,
+    )  # fmt: skip
+    info |= {
+        "adaptation_rate_per_s": s.adaptation_rate,
+        "sensor_adaptation_rate_per_s": s.sensor_adaptation_rate,
+        "loop_gain_actuators": dict(zip(model.actuator_fault_names, ka.tolist())),
+        "loop_gain_sensors": dict(zip(model.sensor_fault_names, ks.tolist())),
+    }
+
+    def mirror_map(n):
+        return None if s.method == "gd" else ElasticNet(**s.elastic_net, xi=np.ones(n))
+
+    obs = AdaptiveObserver(
+        gain=design.gain,
+        metric=design.metric,
+        actuator_features=phi_a,
+        sensor_features=phi_s,
+        actuator_mask=channel_mask(m, 2),
+        sensor_mask=channel_mask(q, 1),
+        gamma_a=jnp.asarray(gamma_a),
+        gamma_s=jnp.asarray(gamma_s),
+        sigma_a=s.sigma_a,
+        sigma_s=s.sigma_s,
+        actuator_map=mirror_map(m),
+        sensor_map=mirror_map(q),
+        x_hat0=jnp.asarray(case.initial_state),
+        substeps=substeps,
+        warmup=s.warmup,
+        dual=s.method == "md",
+    )
+    return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)

@@ -1,0 +1,256 @@
+"""The generic diagnosis: a model written here, in a test, and never imported by the
+package, goes through `mirrorfdi diagnose FILE --case CASE.toml` and finds the fault that
+was injected; the fixed features represent a loss exactly; the estimate does not depend on
+the units of the input; and a wrong request is refused before any work."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from helpers import cli_said
+from mirrorfdi.cli._app import app
+from mirrorfdi.diagnosis import CaseError, load_case
+
+runner = CliRunner()
+
+# x1' = -a x1 + b (u + fa), x2' = a x1 - c x2, y = x + fs; u = k (r - y1) + A sin(t / 2):
+# two tanks in a row, the pump's command excited so that a loss and a bias differ
+OWN_MODEL = """
+import jax.numpy as jnp
+
+from mirrorfdi.simulation import AbstractController
+from mirrorfdi.systems import AbstractControlAffineSystem
+
+
+class TwoTanks(AbstractControlAffineSystem):
+    a: float
+    b: float
+    c: float
+    n_states = 2
+    n_inputs = 1
+    n_outputs = 2
+    actuator_fault_inputs = (0,)
+    n_sensor_faults = 2
+    state_names = ("x1", "x2")
+    input_names = ("pump",)
+    output_names = ("level_1", "level_2")
+    sensor_fault_names = ("sensor 1", "sensor 2")
+
+    def __init__(self, a=0.5, b=2.0, c=0.25):
+        self.a, self.b, self.c = a, b, c
+
+    def f(self, x):
+        return jnp.stack([-self.a * x[0], self.a * x[0] - self.c * x[1]])
+
+    def g(self, x):
+        return jnp.stack([self.b + 0.0 * x[0], 0.0 * x[0]])[:, None]
+
+    def h(self, x):
+        return x
+
+    def actuator_fault_map(self, x):
+        return self.g(x)
+
+    def sensor_fault_matrix(self):
+        return jnp.eye(2)
+
+
+class Hold(AbstractController):
+    gain: float
+    target: float
+    amplitude: float
+
+    def __init__(self, model, gain=1.0, target=1.0, amplitude=0.25):
+        self.gain, self.target, self.amplitude = gain, target, amplitude
+
+    def __call__(self, t, y):
+        return jnp.atleast_1d(self.gain * (self.target - y[0]) + self.amplitude * jnp.sin(0.5 * t))
+"""
+
+#: 120 s at 10 Hz; the observer at 1 1/s, so alarms arm after 25 s (`decision_settings`)
+CASE = """
+[case]
+name = "two tanks"
+
+[model]
+class = "own_tanks:TwoTanks"
+path = "."
+parameters = {{ b = {b} }}
+
+[controller]
+class = "own_tanks:Hold"
+path = "."
+parameters = {{ gain = {gain}, amplitude = {amplitude} }}
+initial_state = [1.0, 2.0]
+
+[simulation]
+dt_s = 0.01
+horizon_s = 120.0
+sample_step_s = 1.0
+
+[telemetry]
+outputs = {{ level_1 = "L1", level_2 = "L2" }}
+inputs = {{ pump = "pump_cmd" }}
+rate_hz = 10.0
+
+[noise]
+outputs = [1e-3, 1e-3]
+
+[estimator]
+rate_per_s = 1.0
+
+[calibration]
+runs = 3
+"""
+
+
+def _case(folder, b=2.0, gain=1.0, amplitude=0.25):
+    (folder / "own_tanks.py").write_text(OWN_MODEL)
+    path = folder / "case.toml"
+    path.write_text(CASE.format(b=b, gain=gain, amplitude=amplitude))
+    return path
+
+
+def _telemetry(case_path, out, *, eta=1.0, bias=0.0, seed=7):
+    """A faulty run of the case's own loop, written as the file a logger would: the pump
+    at ``eta`` from 50 s on, sensor 2 off by ``bias`` from 60 s on."""
+    import jax
+    import jax.numpy as jnp
+
+    from mirrorfdi.simulation import Noise, simulate
+    from mirrorfdi.systems import FaultScenario, loss_of_effectiveness, step
+
+    case = load_case(case_path)
+    faults = FaultScenario.build(
+        1, 2,
+        effectiveness={0: loss_of_effectiveness(eta, 50.0)} if eta != 1.0 else None,
+        sensor={1: step(bias, 60.0)} if bias else None,
+    )  # fmt: skip
+    traj = simulate(
+        case.model, case.controller, faults, jnp.asarray(case.initial_state), dt=0.01,
+        n_steps=12000, save_every=10, key=jax.random.key(seed),
+        noise=Noise(measurement_std=jnp.full(2, 1e-3), process_std=jnp.zeros(2)),
+    ).raise_if_diverged()  # fmt: skip
+    a = traj.arrays()
+    table = np.column_stack([a["t"], a["y"], a["u_cmd"]])
+    np.savetxt(out, table, delimiter=",", header="t,L1,L2,pump_cmd", comments="")
+    return a
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return tmp_path_factory.mktemp("own")
+
+
+@pytest.mark.parametrize(
+    "eta, bias, isolated",
+    [(0.5, 0.0, ["pump"]), (1.0, 0.05, ["sensor 2"])],
+    ids=["pump loss", "sensor bias"],
+)
+def test_a_model_of_its_own_is_diagnosed_from_its_case_file(folder, eta, bias, isolated):
+    case = _case(folder)
+    file = folder / f"faulty-{eta}-{bias}.csv"
+    truth = _telemetry(case, file, eta=eta, bias=bias)
+    out = folder / f"out-{eta}-{bias}"
+    result = runner.invoke(app, ["diagnose", str(file), "--case", str(case), "--out", str(out)])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["isolated"] == isolated, said["events"]
+    (event,) = said["events"]
+    onset = 50.0 if eta != 1.0 else 60.0
+    # the sensor channels adapt 40 times slower than the actuators (`SENSOR_RATE_RATIO`):
+    # at 1 1/s a bias of 5 noise floors takes about 35 s to cross its floor (measured 34)
+    assert onset < event["detected_at"] < onset + (20.0 if eta != 1.0 else 60.0)
+    if eta != 1.0:  # the median effectiveness over the alarm, within 0.1 of the truth
+        assert event["size"] == pytest.approx(eta, abs=0.1)
+    else:  # the largest sensor estimate: 1 - exp(-60 s / 160 s) = 31 % of the bias by the
+        # end at the sensors' adaptation rate (lambda / 160), measured 33 %
+        assert 0.25 * bias < event["size"] < 1.25 * bias
+    assert set(said["thresholds"]) == {"pump", "sensor 1", "sensor 2"}
+    assert said["calibration"]["n_runs"] == 3
+    with np.load(out / "estimates.npz") as est:
+        assert est["eta_hat"].shape == (len(truth["t"]), 1)
+    for name in ("report.md", "estimates.png", "events.png"):
+        assert (out / name).stat().st_size > 0
+    assert "## Thresholds" in (out / "report.md").read_text()
+
+
+def test_the_file_itself_can_calibrate_its_thresholds(folder):
+    case = _case(folder)
+    file = folder / "faulty-self.csv"
+    _telemetry(case, file, eta=0.5, seed=3)
+    out = folder / "out-self"
+    args = ["diagnose", str(file), "--case", str(case), "--out", str(out)]
+    result = runner.invoke(app, [*args, "--calibration-segment", "45"])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["threshold_source"] == "the file's first 45 s, declared fault-free"
+    assert said["calibration"]["n_runs"] == 1 and said["isolated"] == ["pump"]
+
+
+def test_the_estimate_does_not_depend_on_the_inputs_units(folder, tmp_path):
+    """The same tanks with the pump in units ten times smaller (b / 10, u x 10): the
+    features carry the input's scale, so eta_hat is the same to rounding."""
+    from mirrorfdi.diagnosis import (
+        build_estimator,
+        decision_settings,
+        estimator_settings,
+        nominal_run,
+        read_case_telemetry,
+    )
+
+    runs = {}
+    for b, gain, amplitude in ((2.0, 1.0, 0.25), (0.2, 10.0, 2.5)):
+        sub = tmp_path / f"b{b}"
+        sub.mkdir()
+        case = load_case(_case(sub, b, gain, amplitude))
+        _telemetry(sub / "case.toml", sub / "f.csv", eta=0.6)
+        s = estimator_settings(case)
+        est = build_estimator(case, s, decision_settings(case, s.rate), nominal_run(case), 0.1)
+        tel = read_case_telemetry(case, sub / "f.csv")
+        runs[b] = est.observe(tel.t, tel.y, tel.u)
+    # the LMI solver's own tolerance (1e-8 relative) bounds how equal the two designs are
+    np.testing.assert_allclose(runs[0.2]["eta_hat"], runs[2.0]["eta_hat"], atol=1e-5)
+    np.testing.assert_allclose(runs[0.2]["fs_hat"], runs[2.0]["fs_hat"], atol=1e-7)
+
+
+def test_the_fixed_features_hold_a_loss_and_a_bias_exactly():
+    import jax.numpy as jnp
+
+    from mirrorfdi.observers import ChannelConstants, ChannelInputAndBias, channel_mask
+
+    phi = ChannelInputAndBias((2, 0), jnp.array([0.5, 4.0]))
+    u = jnp.array([3.0, -1.0, 7.0])
+    np.testing.assert_array_equal(phi(jnp.zeros(1), u), [7.0, 0.5, 3.0, 4.0])
+    mask = np.asarray(channel_mask(2, 2))
+    np.testing.assert_array_equal(mask, [[1, 0], [1, 0], [0, 1], [0, 1]])
+    # channel 0 (input 2) at eta = 0.7 with a bias 0.1: w = (eta - 1, b / s)
+    w = np.array([[-0.3, 0.0], [0.1 / 0.5, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    fa = w.T @ np.asarray(phi(jnp.zeros(1), u))
+    assert fa[0] == pytest.approx((0.7 - 1.0) * 7.0 + 0.1, abs=1e-15)
+    np.testing.assert_array_equal(ChannelConstants([1e-3, 2.0])(jnp.zeros(1), u), [1e-3, 2.0])
+
+
+def test_a_wrong_request_is_refused_before_any_work(folder):
+    case = _case(folder)
+    file = folder / "bad.csv"
+    np.savetxt(file, np.zeros((5, 3)), delimiter=",", header="t,L1,L2", comments="")
+    base = ["diagnose", str(file), "--case", str(case), "--out", str(folder / "o")]
+    result = runner.invoke(app, [*base, "--noise", "0.1"])
+    assert result.exit_code != 0 and "--noise: options of the spacecraft's model" in cli_said(
+        result
+    )
+    result = runner.invoke(app, base)
+    assert result.exit_code != 0 and "lacks the columns ['pump_cmd']" in cli_said(result)
+    (folder / "no-rate.toml").write_text(case.read_text().replace("rate_per_s = 1.0", ""))
+    with pytest.raises(CaseError, match=r"\[estimator\] has no 'rate_per_s'"):
+        from mirrorfdi.diagnosis import estimator_settings
+
+        estimator_settings(load_case(folder / "no-rate.toml"))
+    (folder / "typo.toml").write_text(case.read_text().replace("runs = 3", "run = 3"))
+    with pytest.raises(CaseError, match=r"\[calibration\] has unknown keys \['run'\]"):
+        from mirrorfdi.diagnosis import calibration_settings
+
+        calibration_settings(load_case(folder / "typo.toml"))
