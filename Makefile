@@ -21,6 +21,7 @@ $(STAMP): pyproject.toml
 
 demo: venv
 	$(BIN)/mirrorfdi reproduce --out $(DEMO_OUT)
+	$(BIN)/mirrorfdi reproduce threetank --out $(DEMO_OUT)/threetank
 
 test: venv
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal

@@ -254,3 +254,70 @@ def test_a_wrong_request_is_refused_before_any_work(folder):
         from mirrorfdi.diagnosis import calibration_settings
 
         calibration_settings(load_case(folder / "typo.toml"))
+
+
+def test_observe_runs_a_cases_estimator_on_a_file(folder):
+    case = _case(folder)
+    file = folder / "observed.csv"
+    truth = _telemetry(case, file, eta=0.5, seed=5)
+    out = folder / "observed"
+    args = ["observe", "--case", str(case), "--telemetry", str(file), "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, cli_said(result)
+    with np.load(out / "estimates.npz") as est:
+        late = truth["t"] > 100.0  # 50 s after the loss: 12 adaptation time constants
+        assert np.median(est["eta_hat"][late, 0]) == pytest.approx(0.5, abs=0.05)
+    assert json.loads((out / "observe.json").read_text())["method"] == "md"
+    result = runner.invoke(app, ["observe", "--case", str(case), "--out", str(out)])
+    assert result.exit_code != 0 and "--telemetry FILE" in cli_said(result)
+
+
+def test_the_spacecrafts_options_are_refused_for_another_case(tmp_path):
+    out = str(tmp_path / "o")
+    result = runner.invoke(app, ["reproduce", "threetank", "--out", out, "--seeds", "2"])
+    assert result.exit_code != 0 and "--seeds: options of the spacecraft's model" in cli_said(
+        result
+    )
+    result = runner.invoke(app, ["reproduce", "--out", out, "--draws", "2"])
+    assert result.exit_code != 0 and "--draws: an option of the three-tank" in cli_said(result)
+    result = runner.invoke(app, ["train", "threetank", "--out", out])
+    assert result.exit_code != 0 and "uses the fixed features" in cli_said(result)
+
+
+def test_a_diagnosis_is_scored_against_its_truth_by_hand():
+    """Two channels, one fault window each: the pump detected 2 s late with an effectiveness
+    of 0.55 against 0.5, a false alarm on sensor 2, sensor 1 missed."""
+    from mirrorfdi.diagnosis import alarms_from_events, score
+    from mirrorfdi.metrics import detection_metrics
+
+    class Model:
+        actuator_fault_names = ("pump",)
+        sensor_fault_names = ("sensor 1", "sensor 2")
+        n_actuator_faults = 1
+        n_sensor_faults = 2
+
+    t = np.arange(0.0, 100.0, 0.5)
+    eta = np.where(t >= 40.0, 0.5, 1.0)[:, None]
+    fs = np.zeros((t.size, 2))
+    fs[(t >= 60) & (t <= 80), 0] = 0.1
+    events = [
+        {"channel": "pump", "kind": "actuator", "detected_at": 42.0, "cleared_at": None,
+         "size": 0.55},
+        {"channel": "sensor 2", "kind": "sensor", "detected_at": 10.0, "cleared_at": 12.0,
+         "size": 0.02},
+    ]  # fmt: skip
+    names = ("pump", "sensor 1", "sensor 2")
+    alarm = alarms_from_events(t, events, names)
+    assert alarm[:, 0].sum() == np.sum(t >= 42.0) and alarm[:, 2].sum() == 4  # [10, 12)
+    active = np.concatenate([eta != 1.0, fs != 0.0], axis=1)
+    from mirrorfdi.decisions import Event
+
+    metrics = detection_metrics(
+        t, alarm=alarm, active=active, channels=names, events=[Event(**e) for e in events]
+    )
+    result = {"metrics": metrics, "events": events, "isolated": ["pump", "sensor 2"]}
+    got = score(result, {"t": t, "eta": eta, "fs": fs}, Model())
+    assert (got["windows"], got["detected"], got["missed"]) == (2, 1, 1)
+    assert got["max_delay_s"] == 2.0 and got["false_alarms"] == 1
+    assert got["wrongly_isolated"] == ["sensor 2"] and got["not_isolated"] == ["sensor 1"]
+    assert got["size_error"] == {"pump": pytest.approx(0.05, abs=1e-12)}

@@ -82,12 +82,12 @@ def _scenario_of(system: "SystemName", scenario: "ScenarioName | None") -> str:
 
 
 def _estimators_of(system: "SystemName", command: str) -> None:
-    """The case studies with observers and trained estimators: the spacecraft so far."""
+    """The case studies with trained estimators: the spacecraft so far."""
     if system is not SystemName.spacecraft:
         raise ConfigurationError(
-            f"mirrorfdi {command} runs the spacecraft's estimators; the {system.value} case "
-            "study ships no observer set-up yet (its model, scenarios, simulation and "
-            "isolability are in mirrorfdi.casestudies.threetank)."
+            f"mirrorfdi {command} trains the spacecraft's learned features; the {system.value} "
+            "case's estimator uses the fixed features (per channel its input and a constant, "
+            "docs/own-system.md), which need no training."
         )
 
 

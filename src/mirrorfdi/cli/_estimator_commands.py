@@ -91,7 +91,11 @@ def train(
 
 @app.command()
 def observe(
-    system: SystemName = typer.Argument(..., help="Case study to observe."),
+    system: SystemName = typer.Argument(None, help="Case study to observe (or --case)."),
+    case: Path | None = typer.Option(
+        None, help="Case file (TOML) of your own system: observe --telemetry with its estimator."
+    ),
+    method: str = typer.Option("md", help="Case: estimator md, gd, ekf or ukf."),
     scenario: ScenarioName = typer.Option(ScenarioName.B, help="Fault scenario."),
     law: Law = typer.Option(Law.md, help="Adaptation: mirror descent (md) or gradient (gd)."),
     features: Features = typer.Option(Features.learned, help="Fault-estimator features."),
@@ -141,7 +145,16 @@ def observe(
     from ..observers import from_trajectory, lyapunov_monitor, observe_telemetry, read_telemetry
     from ..plots import estimates_plot, lyapunov_plot
 
-    _estimators_of(system, "observe")
+    if (system is None) == (case is None):
+        raise typer.BadParameter("name a case study (spacecraft, threetank) or give --case FILE.")
+    if case is not None or system is not SystemName.spacecraft:
+        if telemetry is None:
+            raise typer.BadParameter(
+                "--telemetry FILE: a case's estimator runs offline on a recorded file "
+                "(simulate one with mirrorfdi simulate)."
+            )
+        _observe_case(system, case, method, telemetry, out)
+        return
     study = casestudies.get(system.value)
     model = study.Spacecraft()
     window = study.ETA_SETTINGS["window"] if window is None else window
@@ -281,3 +294,44 @@ def observe(
                 + ("-" if e is None else f"{e:.3f}")
                 + f", peak healthy leakage {m['peak_healthy_leakage']:.3g} N m"
             )
+
+
+def _observe_case(system, case, method, telemetry, out) -> None:
+    """`observe` with a case file's estimator (docs/own-system.md) on a recorded file."""
+    import json
+
+    from .. import casestudies
+    from ..diagnosis import (
+        build_estimator,
+        decision_settings,
+        estimator_settings,
+        load_case,
+        nominal_run,
+        read_case_telemetry,
+    )
+    from ..plots import estimates_plot
+
+    path = casestudies.get(system.value).CASE_FILE if case is None else case
+    loaded = load_case(path)
+    settings = estimator_settings(loaded, method)
+    tel = read_case_telemetry(loaded, telemetry)
+    out.mkdir(parents=True, exist_ok=True)
+    with console.status("Designing the observer along a nominal run"):
+        est = build_estimator(
+            loaded, settings, decision_settings(loaded, settings.rate), nominal_run(loaded),
+            tel.sample_step,
+        )  # fmt: skip
+    with console.status(f"Observing {telemetry} ({tel.t.size} samples, {settings.method})"):
+        r = est.observe(tel.t, tel.y, tel.u)
+    np.savez_compressed(out / "estimates.npz", **r)
+    shown = loaded.raw.get("case", {})
+    estimates_plot(
+        loaded.model, r, tel.truth, eta_hat=r["eta_hat"],
+        scale=float(shown.get("display_scale", 1.0)), unit=str(shown.get("output_unit", "")),
+        input_unit=str(shown.get("input_unit", "")),
+        title=f"{loaded.name}: {settings.method.upper()} on {telemetry.name}",
+    ).savefig(out / "estimates.png", dpi=110)  # fmt: skip
+    summary = {"case": loaded.name, "telemetry": str(telemetry), "method": settings.method}
+    summary |= {"estimator": est.info, "samples": int(tel.t.size)}
+    (out / "observe.json").write_text(json.dumps(summary, indent=2) + "\n")
+    console.print(f"[green]wrote[/] {out}/estimates.npz, estimates.png, observe.json")

@@ -20,23 +20,43 @@ from ._app import (
 
 @app.command()
 def reproduce(
+    system: SystemName = typer.Argument(SystemName.spacecraft, help="Case study to reproduce."),
     out: Path = typer.Option(
         ..., callback=_output_folder, help="Output folder: report.md, metrics.json, figures, runs/."
     ),
     methods: str = typer.Option(
         "md,gd,ekf,ukf", help="Comma-separated methods among md, gd, ekf, ukf (md and gd needed)."
     ),
-    seeds: int = typer.Option(3, help="Noise seeds per scenario, and fault-free calibration runs."),
-    horizon: float = typer.Option(60.0, callback=_positive, help="Simulated time per run (s)."),
-    trained: Path | None = typer.Option(
-        None, help="Learned features from a `mirrorfdi train` folder (default: shipped)."
+    seeds: int | None = typer.Option(
+        None, help="Spacecraft: noise seeds per scenario, and fault-free calibration runs (3)."
     ),
-    jobs: int = typer.Option(
-        min(2, os.cpu_count() or 1), help="Simulations in parallel processes (default: 2 cores)."
+    horizon: float | None = typer.Option(
+        None, callback=_positive, help="Spacecraft: simulated time per run (s) (60)."
+    ),
+    trained: Path | None = typer.Option(
+        None, help="Spacecraft: learned features from a `mirrorfdi train` folder."
+    ),
+    jobs: int | None = typer.Option(
+        None, help="Spacecraft: simulations in parallel processes (default: 2 cores)."
+    ),
+    draws: int = typer.Option(
+        0, min=0, help="Three-tank: held-out random draws of a pump and a sensor fault, too."
     ),
 ) -> None:
-    """Reproduce the spacecraft case study: scenarios A and B, every method, with and without
-    noise; calibrated decisions, metrics, the paper's claims checked, report.md."""
+    """Reproduce a case study. Spacecraft: scenarios A and B, every method, with and without
+    noise; calibrated decisions, metrics, the paper's claims checked. Three-tank: isolability,
+    the demo scenario with every method (and random draws); report.md."""
+    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
+    if system is not SystemName.spacecraft:
+        given = {"seeds": seeds, "horizon": horizon, "trained": trained, "jobs": jobs}
+        _only_spacecraft(system, given)
+        _reproduce_threetank(out, chosen, draws)
+        return
+    if draws:
+        raise typer.BadParameter("--draws: an option of the three-tank reproduction.")
+    seeds = 3 if seeds is None else seeds
+    horizon = 60.0 if horizon is None else horizon
+    jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from ..casestudies import spacecraft
@@ -196,6 +216,38 @@ def diagnose(
             "(see report.md)"
         )
     _print_isolated(result, out)
+
+
+def _reproduce_threetank(out: Path, methods: tuple[str, ...], draws: int) -> None:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..casestudies import threetank
+
+    unknown = sorted(set(methods) - set(threetank.METHODS))
+    if unknown or not methods:
+        raise typer.BadParameter(
+            f"--methods: {unknown or 'none'}; expected some of {', '.join(threetank.METHODS)}."
+        )
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} diagnoses"),
+        TextColumn("{task.fields[note]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task("three-tank", total=None, note="")
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, total=total, note=label)
+
+        data = threetank.reproduce(out, methods=methods, draws=draws, progress=progress)
+    found = {m: f"{b['detected']}/{b['windows']}" for m, b in data["demo"]["by_method"].items()}
+    console.print(
+        f"[green]wrote[/] {out}/report.md, comparison.json, events.png, isolability/, demo/"
+        f"{', draws/' if draws else ''} ({data['wall_s']:.0f} s); demo faults detected: "
+        + ", ".join(f"{m.upper()} {v}" for m, v in found.items())
+    )
 
 
 def _print_events(result: dict) -> None:

@@ -1,11 +1,17 @@
 """Diagnosis for any model: the case file that describes a user's system (`load_case`),
 the estimator built from it without training (`build_estimator`), and the diagnosis of a
-recorded file (`diagnose`: estimates, calibrated thresholds, events, report)."""
+recorded file (`diagnose`: estimates, calibrated thresholds, events, report), and methods
+side by side on records with a known truth (`compare_methods`)."""
 
 from ._case import Case as Case
 from ._case import CaseError as CaseError
 from ._case import load_case as load_case
 from ._case import nominal_run as nominal_run
+from ._compare import alarms_from_events as alarms_from_events
+from ._compare import compare_methods as compare_methods
+from ._compare import comparison_table as comparison_table
+from ._compare import runs_table as runs_table
+from ._compare import score as score
 from ._diagnose import calibrate as calibrate
 from ._diagnose import channels as channels
 from ._diagnose import diagnose as diagnose

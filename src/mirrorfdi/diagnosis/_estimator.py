@@ -147,17 +147,22 @@ class CaseEstimator:
 
 
 def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
-    r"""The augmented filters' diagonals, over $z = (x, \eta, f_s)$: the spacecraft's tuned
-    values (`mirrorfdi.casestudies.spacecraft.KALMAN`) in units of the case's scales and
-    rate, a start, not a tuned choice: $P_0$ = (1e-2 x)^2, 1e-2, (0.1 sigma)^2; random
-    walks per s q = lambda (1e-4 x)^2, 2e-3 lambda, lambda sigma^2 / 5."""
+    r"""The augmented filters' diagonals over $z = (x, \eta, f_s)$, from the same rates as
+    the adaptive observer's: random walks per s of $\rho_a\,0.1^2$ for $\eta$ and
+    $\rho_s \sigma^2$ for $f_s$ (over one adaptation time constant, a walk of 0.1 in
+    effectiveness and of one sensor scale), $\lambda\,(10^{-4} x)^2$ for the states;
+    $P_0$ = (1e-2 x)^2, 1e-2, (0.1 sigma)^2. On the spacecraft (rho_a = 1.25 1/s) this gives
+    its tuned 1e-2 for eta. A start, not a tuned choice."""
     from ..observers import AugmentedEKF, AugmentedUKF
 
     m = case.model.n_actuator_faults
-    lam = s.rate
     p0 = np.concatenate([(1e-2 * x_scale) ** 2, np.full(m, 1e-2), (0.1 * sensor_scale) ** 2])
     q = np.concatenate(
-        [lam * (1e-4 * x_scale) ** 2, np.full(m, 2e-3 * lam), lam * sensor_scale**2 / 5.0]
+        [
+            s.rate * (1e-4 * x_scale) ** 2,
+            np.full(m, s.adaptation_rate * 1e-2),
+            s.sensor_adaptation_rate * sensor_scale**2,
+        ]
     )
     r = np.maximum(noise, 1e-3 * sensor_scale) ** 2  # a filter needs R > 0
     cls = AugmentedEKF if s.method == "ekf" else AugmentedUKF

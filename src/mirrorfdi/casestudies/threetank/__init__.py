@@ -19,11 +19,13 @@ from ..._core.types import Input, Output, Scalar, State
 from ...simulation import AbstractController, Noise
 from ...systems import FaultScenario, loss_of_effectiveness, step
 from ._model import MAX_FLOW, MAX_LEVEL, OUTFLOW, TANK_AREA, ThreeTank, signed_root
+from ._reproduce import METHODS, reproduce
 
 __all__ = [
     "CASE_FILE",
     "DT",
     "HORIZON",
+    "METHODS",
     "MAX_FLOW",
     "MAX_LEVEL",
     "NOISE_STD",
@@ -38,6 +40,7 @@ __all__ = [
     "nominal_samples",
     "operator_telemetry",
     "random_scenario",
+    "reproduce",
     "run_scenario",
     "scenario",
     "signed_root",
