@@ -23,7 +23,7 @@ def test_readme_metrics_table_is_the_one_make_demo_wrote():
         assert (README.parent / figure).is_file(), figure
 
 
-def test_the_own_system_walk_through_runs_as_printed(tmp_path):
+def test_the_own_system_walk_through_runs_as_printed(tmp_path, monkeypatch):
     import json
 
     from typer.testing import CliRunner
@@ -44,4 +44,20 @@ def test_the_own_system_walk_through_runs_as_printed(tmp_path):
     data = json.loads((tmp_path / "out" / "tanks" / "isolability.json").read_text())
     # as the page says: every channel isolable at every operating point
     assert all(c["frac_isolable"] == 1.0 for c in data["channels"].values())
-    assert data["n_samples"] == 61
+    assert data["n_samples"] == 121
+
+    # 4-5: the file, then its diagnosis, with the figures the page prints
+    script = re.search(r"```python\n(# make_file.py.*?)```", page, flags=re.S)
+    assert script, "docs/own-system.md prints make_file.py"
+    monkeypatch.chdir(tmp_path)
+    exec(compile(script.group(1), "make_file.py", "exec"), {"__name__": "make_file"})
+    command = re.search(r"mirrorfdi (diagnose faulty.csv --case tanks.toml --out \S+)", page)
+    result = CliRunner().invoke(app, command.group(1).split())
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((tmp_path / "out" / "diagnosis" / "diagnosis.json").read_text())
+    assert said["isolated"] == ["Q", "level 1"]
+    q, level = said["events"]
+    # as printed: rounded to the page's digits
+    assert (round(q["detected_at"]), round(q["size"], 3)) == (538, 0.607)
+    assert (round(level["detected_at"]), round(1e3 * level["size"], 1)) == (548, -7.9)
+    assert said["thresholds"]["level 1"] == 0.005
