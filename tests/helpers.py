@@ -136,3 +136,60 @@ class ToyChunk:
                 raise RunFailed(i, "fault", "ValueError: no such wheel", "Traceback ...")
             rows.append({"run": i, "value": math.sin(i) * 1e-3, "label": f"r{i}"})
         return rows
+
+
+#: The source of a module written as a user would, never imported by the package: x1' = -a x1
+#: + b (u + fa), x2' = a x1 - c x2, y = x + fs; u = k (r - y1) + A sin(t / 2), two tanks in a
+#: row, linear (so that its output map is a matrix written by hand), the pump's command
+#: excited so that a loss and a bias differ. The case-file tests write it next to a case.
+TWO_TANKS_MODULE = """
+import jax.numpy as jnp
+
+from mirrorfdi.simulation import AbstractController
+from mirrorfdi.systems import AbstractControlAffineSystem
+
+
+class TwoTanks(AbstractControlAffineSystem):
+    a: float
+    b: float
+    c: float
+    n_states = 2
+    n_inputs = 1
+    n_outputs = 2
+    actuator_fault_inputs = (0,)
+    n_sensor_faults = 2
+    state_names = ("x1", "x2")
+    input_names = ("pump",)
+    output_names = ("level_1", "level_2")
+    sensor_fault_names = ("sensor 1", "sensor 2")
+
+    def __init__(self, a=0.5, b=2.0, c=0.25):
+        self.a, self.b, self.c = a, b, c
+
+    def f(self, x):
+        return jnp.stack([-self.a * x[0], self.a * x[0] - self.c * x[1]])
+
+    def g(self, x):
+        return jnp.stack([self.b + 0.0 * x[0], 0.0 * x[0]])[:, None]
+
+    def h(self, x):
+        return x
+
+    def actuator_fault_map(self, x):
+        return self.g(x)
+
+    def sensor_fault_matrix(self):
+        return jnp.eye(2)
+
+
+class Hold(AbstractController):
+    gain: float
+    target: float
+    amplitude: float
+
+    def __init__(self, model, gain=1.0, target=1.0, amplitude=0.25):
+        self.gain, self.target, self.amplitude = gain, target, amplitude
+
+    def __call__(self, t, y):
+        return jnp.atleast_1d(self.gain * (self.target - y[0]) + self.amplitude * jnp.sin(0.5 * t))
+"""

@@ -9,65 +9,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from helpers import TWO_TANKS_MODULE as OWN_MODEL
 from helpers import cli_said
 from mirrorfdi.cli._app import app
 from mirrorfdi.diagnosis import CaseError, load_case
 
 runner = CliRunner()
-
-# x1' = -a x1 + b (u + fa), x2' = a x1 - c x2, y = x + fs; u = k (r - y1) + A sin(t / 2):
-# two tanks in a row, the pump's command excited so that a loss and a bias differ
-OWN_MODEL = """
-import jax.numpy as jnp
-
-from mirrorfdi.simulation import AbstractController
-from mirrorfdi.systems import AbstractControlAffineSystem
-
-
-class TwoTanks(AbstractControlAffineSystem):
-    a: float
-    b: float
-    c: float
-    n_states = 2
-    n_inputs = 1
-    n_outputs = 2
-    actuator_fault_inputs = (0,)
-    n_sensor_faults = 2
-    state_names = ("x1", "x2")
-    input_names = ("pump",)
-    output_names = ("level_1", "level_2")
-    sensor_fault_names = ("sensor 1", "sensor 2")
-
-    def __init__(self, a=0.5, b=2.0, c=0.25):
-        self.a, self.b, self.c = a, b, c
-
-    def f(self, x):
-        return jnp.stack([-self.a * x[0], self.a * x[0] - self.c * x[1]])
-
-    def g(self, x):
-        return jnp.stack([self.b + 0.0 * x[0], 0.0 * x[0]])[:, None]
-
-    def h(self, x):
-        return x
-
-    def actuator_fault_map(self, x):
-        return self.g(x)
-
-    def sensor_fault_matrix(self):
-        return jnp.eye(2)
-
-
-class Hold(AbstractController):
-    gain: float
-    target: float
-    amplitude: float
-
-    def __init__(self, model, gain=1.0, target=1.0, amplitude=0.25):
-        self.gain, self.target, self.amplitude = gain, target, amplitude
-
-    def __call__(self, t, y):
-        return jnp.atleast_1d(self.gain * (self.target - y[0]) + self.amplitude * jnp.sin(0.5 * t))
-"""
 
 #: 120 s at 10 Hz; the observer at 1 1/s, so alarms arm after 25 s (`decision_settings`)
 CASE = """
@@ -124,15 +71,22 @@ def _telemetry(case_path, out, *, eta=1.0, bias=0.0, seed=7):
 
     case = load_case(case_path)
     faults = FaultScenario.build(
-        1, 2,
+        1,
+        2,
         effectiveness={0: loss_of_effectiveness(eta, 50.0)} if eta != 1.0 else None,
         sensor={1: step(bias, 60.0)} if bias else None,
-    )  # fmt: skip
+    )
     traj = simulate(
-        case.model, case.controller, faults, jnp.asarray(case.initial_state), dt=0.01,
-        n_steps=12000, save_every=10, key=jax.random.key(seed),
+        case.model,
+        case.controller,
+        faults,
+        jnp.asarray(case.initial_state),
+        dt=0.01,
+        n_steps=12000,
+        save_every=10,
+        key=jax.random.key(seed),
         noise=Noise(measurement_std=jnp.full(2, 1e-3), process_std=jnp.zeros(2)),
-    ).raise_if_diverged()  # fmt: skip
+    ).raise_if_diverged()
     a = traj.arrays()
     table = np.column_stack([a["t"], a["y"], a["u_cmd"]])
     np.savetxt(out, table, delimiter=",", header="t,L1,L2,pump_cmd", comments="")

@@ -318,19 +318,26 @@ def _observe_case(system, case, method, telemetry, out) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with console.status("Designing the observer along a nominal run"):
         est = build_estimator(
-            loaded, settings, decision_settings(loaded, settings.rate), nominal_run(loaded),
+            loaded,
+            settings,
+            decision_settings(loaded, settings.rate),
+            nominal_run(loaded),
             tel.sample_step,
-        )  # fmt: skip
+        )
     with console.status(f"Observing {telemetry} ({tel.t.size} samples, {settings.method})"):
         r = est.observe(tel.t, tel.y, tel.u)
     np.savez_compressed(out / "estimates.npz", **r)
     shown = loaded.raw.get("case", {})
     estimates_plot(
-        loaded.model, r, tel.truth, eta_hat=r["eta_hat"],
-        scale=float(shown.get("display_scale", 1.0)), unit=str(shown.get("output_unit", "")),
+        loaded.model,
+        r,
+        tel.truth,
+        eta_hat=r["eta_hat"],
+        scale=float(shown.get("display_scale", 1.0)),
+        unit=str(shown.get("output_unit", "")),
         input_unit=str(shown.get("input_unit", "")),
         title=f"{loaded.name}: {settings.method.upper()} on {telemetry.name}",
-    ).savefig(out / "estimates.png", dpi=110)  # fmt: skip
+    ).savefig(out / "estimates.png", dpi=110)
     summary = {"case": loaded.name, "telemetry": str(telemetry), "method": settings.method}
     summary |= {"estimator": est.info, "samples": int(tel.t.size)}
     (out / "observe.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,5 +1,6 @@
 """Commands of a case study's results: `reproduce`, `diagnose`, `campaign`, `bench`."""
 
+import contextlib
 import enum
 import os
 import sys
@@ -57,24 +58,9 @@ def reproduce(
     seeds = 3 if seeds is None else seeds
     horizon = 60.0 if horizon is None else horizon
     jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     from ..casestudies import spacecraft
 
-    chosen = tuple(m.strip() for m in methods.split(",") if m.strip())
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} runs"),
-        TextColumn("{task.fields[note]}"),
-        TimeElapsedColumn(),
-        console=console,
-    ) as bar:
-        task = bar.add_task("reproducing", total=None, note="")
-
-        def progress(done, total, label):
-            bar.update(task, completed=done, total=total, note=label)
-
+    with _steps_bar("reproducing", "runs") as progress:
         metrics = spacecraft.reproduce(
             out,
             methods=chosen,
@@ -176,15 +162,25 @@ def diagnose(
     """Diagnose recorded telemetry: estimator, calibrated decisions, events and a report."""
     if case is not None or system is not SystemName.spacecraft:
         given = {
-            "thresholds": thresholds, "noise": noise, "control_rate": control_rate,
-            "calibration_cache": calibration_cache, "trained": trained,
+            "thresholds": thresholds,
+            "noise": noise,
+            "control_rate": control_rate,
+            "calibration_cache": calibration_cache,
+            "trained": trained,
             "wheel_decisions": wheel_decisions is not WheelDecisions.auto,
-        }  # fmt: skip
+        }
         _only_spacecraft(SystemName.threetank if case is None else str(case), given)
         _diagnose_case(
-            file, out, system, case, method, calibration_runs, calibration_segment,
-            calibration_file, truth,
-        )  # fmt: skip
+            file,
+            out,
+            system,
+            case,
+            method,
+            calibration_runs,
+            calibration_segment,
+            calibration_file,
+            truth,
+        )
         return
     if calibration_segment is not None or calibration_file:
         raise typer.BadParameter(
@@ -218,9 +214,28 @@ def diagnose(
     _print_isolated(result, out)
 
 
-def _reproduce_threetank(out: Path, methods: tuple[str, ...], draws: int) -> None:
+@contextlib.contextmanager
+def _steps_bar(description: str, unit: str):
+    """A progress bar over a reproduction's steps; yields ``progress(done, total, label)``."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} " + unit),
+        TextColumn("{task.fields[note]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task(description, total=None, note="")
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, total=total, note=label)
+
+        yield progress
+
+
+def _reproduce_threetank(out: Path, methods: tuple[str, ...], draws: int) -> None:
     from ..casestudies import threetank
 
     unknown = sorted(set(methods) - set(threetank.METHODS))
@@ -228,19 +243,7 @@ def _reproduce_threetank(out: Path, methods: tuple[str, ...], draws: int) -> Non
         raise typer.BadParameter(
             f"--methods: {unknown or 'none'}; expected some of {', '.join(threetank.METHODS)}."
         )
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} diagnoses"),
-        TextColumn("{task.fields[note]}"),
-        TimeElapsedColumn(),
-        console=console,
-    ) as bar:
-        task = bar.add_task("three-tank", total=None, note="")
-
-        def progress(done, total, label):
-            bar.update(task, completed=done, total=total, note=label)
-
+    with _steps_bar("three-tank", "diagnoses") as progress:
         data = threetank.reproduce(out, methods=methods, draws=draws, progress=progress)
     found = {m: f"{b['detected']}/{b['windows']}" for m, b in data["demo"]["by_method"].items()}
     console.print(

@@ -168,23 +168,25 @@ def calibrate(
     return calibration, what
 
 
-def _truth(path: Path | None, tel):
-    truth = tel.truth
-    if path is not None:
-        try:
-            with np.load(path) as data:
-                truth = {k: np.asarray(data[k], dtype=float) for k in ("t", "eta", "fa", "fs")}
-                truth["x"] = np.asarray(data["x"], dtype=float) if "x" in data else None
-        except (OSError, KeyError, ValueError) as err:
-            raise ValueError(
-                f"{path} is not a truth file (arrays t, eta, fa, fs as `mirrorfdi simulate` "
-                f"writes in truth.npz): {err}"
-            ) from err
-        if truth["t"].shape != tel.t.shape or not np.allclose(truth["t"], tel.t, atol=1e-9):
-            raise ValueError(
-                f"the truth {path} is not on the telemetry's samples: {truth['t'].size} samples "
-                f"against {tel.t.size}."
-            )
+def load_truth(path: Path, t: np.ndarray, *, states: bool = False) -> dict:
+    """A truth.npz of `mirrorfdi simulate` (t, eta, fa, fs, and x when there or ``states``
+    asks for it), checked to be on the telemetry's samples ``t``."""
+    keys = ("t", "x", "eta", "fa", "fs") if states else ("t", "eta", "fa", "fs")
+    try:
+        with np.load(path) as data:
+            truth = {k: np.asarray(data[k], dtype=float) for k in keys}
+            if "x" in data:
+                truth["x"] = np.asarray(data["x"], dtype=float)
+    except (OSError, KeyError, ValueError) as err:
+        raise ValueError(
+            f"{path} is not a truth file (arrays {', '.join(keys)} as `mirrorfdi simulate` "
+            f"writes in truth.npz): {err}"
+        ) from err
+    if truth["t"].shape != t.shape or not np.allclose(truth["t"], t, atol=1e-9):
+        raise ValueError(
+            f"the truth {path} is not on the telemetry's samples: {truth['t'].size} samples "
+            f"from {truth['t'][0]:.6g} s against {t.size} from {t[0]:.6g} s."
+        )
     return truth
 
 
@@ -238,15 +240,20 @@ def diagnose(
     )
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
-    true = _truth(truth, tel)
+    true = tel.truth if truth is None else load_truth(truth, tel.t)
     metrics, active = None, np.zeros_like(det.alarm)
     if true is not None:
-        active = np.concatenate([(true["eta"] != 1.0) | (true["fa"] != 0.0), true["fs"] != 0.0],
-                                axis=1)  # fmt: skip
+        active = np.concatenate(
+            [(true["eta"] != 1.0) | (true["fa"] != 0.0), true["fs"] != 0.0], axis=1
+        )
         metrics = detection_metrics(
-            r["t"], alarm=det.alarm, active=active, channels=names, events=det.events,
+            r["t"],
+            alarm=det.alarm,
+            active=active,
+            channels=names,
+            events=det.events,
             grace=decisions.grace_s,
-        )  # fmt: skip
+        )
     result = {
         "case": case.name,
         "case_file": str(case.path),
@@ -267,15 +274,22 @@ def diagnose(
     }
     shown = case.raw.get("case", {})
     estimates_plot(
-        model, r, true,
-        eta_hat=r["eta_hat"], scale=float(shown.get("display_scale", 1.0)),
-        unit=str(shown.get("output_unit", "")), input_unit=str(shown.get("input_unit", "")),
+        model,
+        r,
+        true,
+        eta_hat=r["eta_hat"],
+        scale=float(shown.get("display_scale", 1.0)),
+        unit=str(shown.get("output_unit", "")),
+        input_unit=str(shown.get("input_unit", "")),
         title=f"diagnosis of {Path(path).name} ({est.method.upper()})",
-    ).savefig(out / "estimates.png", dpi=100)  # fmt: skip
+    ).savefig(out / "estimates.png", dpi=100)
     event_timeline_plot(
-        r["t"], {est.method.upper(): det.alarm}, active, names,
+        r["t"],
+        {est.method.upper(): det.alarm},
+        active,
+        names,
         title=f"alarms: {Path(path).name}",
-    ).savefig(out / "events.png", dpi=100)  # fmt: skip
+    ).savefig(out / "events.png", dpi=100)
     (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
     from ._report import diagnosis_report
 

@@ -135,13 +135,16 @@ class CaseEstimator:
         out["eta_hat"] = np.stack(
             [
                 effectiveness(
-                    out["t"], faulty[:, [j]], out["fa_hat"][:, [j]],
-                    min_excitation=float(d.min_excitation[j]), **window,
+                    out["t"],
+                    faulty[:, [j]],
+                    out["fa_hat"][:, [j]],
+                    min_excitation=float(d.min_excitation[j]),
+                    **window,
                 )[:, 0]
                 for j in range(model.n_actuator_faults)
             ],
             axis=1,
-        ).reshape(len(out["t"]), model.n_actuator_faults)  # fmt: skip
+        ).reshape(len(out["t"]), model.n_actuator_faults)
         out["excitation"] = excitation(out["t"], faulty, **window)
         return out
 
@@ -167,9 +170,11 @@ def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
     r = np.maximum(noise, 1e-3 * sensor_scale) ** 2  # a filter needs R > 0
     cls = AugmentedEKF if s.method == "ekf" else AugmentedUKF
     return cls(
-        x_hat0=jnp.asarray(case.initial_state), P0=jnp.asarray(p0), q=jnp.asarray(q),
+        x_hat0=jnp.asarray(case.initial_state),
+        P0=jnp.asarray(p0),
+        q=jnp.asarray(q),
         R=jnp.asarray(r),
-    )  # fmt: skip
+    )
 
 
 def build_estimator(
@@ -208,8 +213,9 @@ def build_estimator(
     }
     design = design_observer_gain(model, xs, us, rate=s.rate)
     a, c, _ = _linearised(model, xs, us)
-    fastest = max(float(np.abs(np.linalg.eigvals(ak - design.gain @ ck)).max()) for ak, ck in
-                  zip(a, c))  # fmt: skip
+    fastest = max(
+        float(np.abs(np.linalg.eigvals(ak - design.gain @ ck)).max()) for ak, ck in zip(a, c)
+    )
     substeps = s.substeps or max(1, math.ceil(sample_step * max(fastest, s.rate) / STEP_SHARE))
     info |= {
         "contraction_rate_per_s": s.rate,
@@ -229,9 +235,15 @@ def build_estimator(
     phi_s = ChannelConstants(sensor_scale)
     phi_a2 = np.mean(us[:, faulty] ** 2, axis=0) + input_scale**2
     gamma_a, gamma_s, ka, ks = adaptation_gains(
-        model, design, xs, us, phi_a2, sensor_scale**2, s.adaptation_rate,
+        model,
+        design,
+        xs,
+        us,
+        phi_a2,
+        sensor_scale**2,
+        s.adaptation_rate,
         s.sensor_adaptation_rate,
-    )  # fmt: skip
+    )
     info |= {
         "adaptation_rate_per_s": s.adaptation_rate,
         "sensor_adaptation_rate_per_s": s.sensor_adaptation_rate,

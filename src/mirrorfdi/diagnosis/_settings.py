@@ -44,10 +44,20 @@ from ._case import Case, CaseError, _number, _vector, _where
 METHODS = ("md", "gd", "ekf", "ukf")
 
 _ESTIMATOR_KEYS = {
-    "method", "rate_per_s", "input_scale", "sensor_scale", "adaptation_rate_per_s",
+    "method",
+    "rate_per_s",
+    "input_scale",
+    "sensor_scale",
+    "adaptation_rate_per_s",
     "sensor_adaptation_rate_per_s",
-    "sigma_a", "sigma_s", "warmup_s", "alpha", "beta", "eps", "substeps",
-}  # fmt: skip
+    "sigma_a",
+    "sigma_s",
+    "warmup_s",
+    "alpha",
+    "beta",
+    "eps",
+    "substeps",
+}
 #: The decision times in units of the observer's time constant 1/lambda (module docstring).
 _TIMES = {
     "eta_window_s": 20.0,
@@ -58,8 +68,12 @@ _TIMES = {
     "grace_s": 20.0,
 }
 _DECISION_KEYS = set(_TIMES) | {
-    "false_alarm_rate_per_run", "margin", "actuator_floor", "sensor_floor", "min_excitation",
-}  # fmt: skip
+    "false_alarm_rate_per_run",
+    "margin",
+    "actuator_floor",
+    "sensor_floor",
+    "min_excitation",
+}
 _CALIBRATION_KEYS = {"runs", "files", "segment_s", "plant_tolerance", "seed"}
 #: The actuator channels adapt this many times faster than the sensor channels by default.
 #: A constant sensor bias and an offset of the state estimate look alike in steady state,
@@ -208,13 +222,13 @@ def estimator_settings(case: Case, method: str | None = None) -> EstimatorSettin
             "estimator",
             "adaptation_rate_per_s",
             est.get("adaptation_rate_per_s", rate / 4.0),
-        ),  # fmt: skip
+        ),
         sensor_adaptation_rate=_number(
             case.path,
             "estimator",
             "sensor_adaptation_rate_per_s",
             est.get("sensor_adaptation_rate_per_s", rate / 4.0 / SENSOR_RATE_RATIO),
-        ),  # fmt: skip
+        ),
         sigma_a=number.get("sigma_a", 0.0),
         sigma_s=number.get("sigma_s", 0.0),
         warmup=number.get("warmup_s", 5.0 / rate),
@@ -233,8 +247,12 @@ def decision_settings(case: Case, rate: float) -> DecisionSettings:
         )
         for k, share in _TIMES.items()
     }
-    rate_fa = _number(case.path, "decisions", "false_alarm_rate_per_run",
-                      dec.get("false_alarm_rate_per_run", 0.01))  # fmt: skip
+    rate_fa = _number(
+        case.path,
+        "decisions",
+        "false_alarm_rate_per_run",
+        dec.get("false_alarm_rate_per_run", 0.01),
+    )
     if not rate_fa < 1:
         raise CaseError(
             f"{_where(case.path, 'decisions', 'false_alarm_rate_per_run')} must be below 1, "
@@ -255,7 +273,7 @@ def decision_settings(case: Case, rate: float) -> DecisionSettings:
             "actuator_floor",
             dec.get("actuator_floor", 0.05),
             positive=False,
-        ),  # fmt: skip
+        ),
         sensor_floor=None
         if sensor_floor is None
         else _vector(
@@ -265,10 +283,10 @@ def decision_settings(case: Case, rate: float) -> DecisionSettings:
             sensor_floor,
             model.n_sensor_faults,
             "sensor channels",
-        ),  # fmt: skip
+        ),
         min_excitation=_vector(
             case.path, "decisions", "min_excitation", gate, model.n_actuator_faults, "faulty inputs"
-        ),  # fmt: skip
+        ),
     )
 
 
@@ -288,13 +306,13 @@ def calibration_settings(case: Case) -> CalibrationSettings:
         files=paths,
         segment_s=None
         if segment is None
-        else _number(case.path, "calibration", "segment_s", segment),  # fmt: skip
+        else _number(case.path, "calibration", "segment_s", segment),
         plant_tolerance=_number(
             case.path,
             "calibration",
             "plant_tolerance",
             cal.get("plant_tolerance", 0.0),
             positive=False,
-        ),  # fmt: skip
+        ),
         seed=_count(case, "calibration", "seed", cal.get("seed", 0), 0),
     )

@@ -211,21 +211,9 @@ def _contraction_along(model, t, y, v, every_s: float = 0.5):
 def _truth_from(path: Path | None, tel, n_states: int):
     """The file's own truth, or that of a ``--truth`` file (a truth.npz of `mirrorfdi
     simulate`), on the telemetry's samples; the states cut to the model's."""
-    truth = tel.truth
-    if path is not None:
-        try:
-            with np.load(path) as data:
-                truth = {k: np.asarray(data[k], dtype=float) for k in ("t", "x", "eta", "fa", "fs")}
-        except (OSError, KeyError, ValueError) as err:
-            raise ValueError(
-                f"{path} is not a truth file (arrays t, x, eta, fa, fs as `mirrorfdi simulate` "
-                f"writes in truth.npz): {err}"
-            ) from err
-        if truth["t"].shape != tel.t.shape or not np.allclose(truth["t"], tel.t, atol=1e-9):
-            raise ValueError(
-                f"the truth {path} is not on the telemetry's samples: {truth['t'].size} samples "
-                f"from {truth['t'][0]:.6g} s against {tel.t.size} from {tel.t[0]:.6g} s."
-            )
+    from ...diagnosis import load_truth
+
+    truth = tel.truth if path is None else load_truth(path, tel.t, states=True)
     if truth is None:
         return None
     return {k: v for k, v in truth.items() if k != "t"} | {"x": truth["x"][:, :n_states]}

@@ -130,9 +130,13 @@ def random_scenario(seed: int) -> tuple[FaultScenario, dict]:
     start = rng.uniform(300, 1000)
     end = start + rng.uniform(300, 600)
     drawn = {
-        "pump": pump, "eta": float(eta), "pump_onset_s": float(onset), "level": level,
-        "bias_m": bias, "bias_window_s": [float(start), float(end)],
-    }  # fmt: skip
+        "pump": pump,
+        "eta": float(eta),
+        "pump_onset_s": float(onset),
+        "level": level,
+        "bias_m": bias,
+        "bias_window_s": [float(start), float(end)],
+    }
     chosen = FaultScenario.build(
         2,
         3,
