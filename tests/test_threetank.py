@@ -161,3 +161,28 @@ def test_simulate_threetank_writes_the_telemetry_contract(tmp_path):
         result = runner.invoke(app, ["simulate", "threetank", *bad, "--out", str(tmp_path / "x")])
         assert result.exit_code != 0 and said in cli_said(result), cli_said(result)
         assert not (tmp_path / "x").exists()
+
+
+def test_the_reproduction_diagnoses_the_demo_through_the_case_file(tmp_path):
+    """`reproduce threetank` with MD alone: the isolability and one generic diagnosis of
+    the demo scenario, scored against its truth (the figures docs/threetank.md prints)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from helpers import cli_said
+    from mirrorfdi.cli._app import app
+
+    out = tmp_path / "rep"
+    result = CliRunner().invoke(
+        app, ["reproduce", "threetank", "--methods", "md", "--out", str(out)]
+    )
+    assert result.exit_code == 0, cli_said(result)
+    data = json.loads((out / "comparison.json").read_text())
+    (run,) = data["demo"]["runs"]
+    assert (run["windows"], run["detected"], run["wrongly_isolated"]) == (2, 2, ["pump 2"])
+    assert run["size_error"]["pump 1"] < 0.02 and round(run["max_delay_s"]) == 444
+    said = json.loads((out / "demo" / "md" / "diagnosis.json").read_text())
+    assert said["case"] == "three-tank benchmark" and "pump 1" in said["isolated"]
+    for name in ("report.md", "events.png", "isolability/angles.png", "demo/md/report.md"):
+        assert (out / name).stat().st_size > 0, name
