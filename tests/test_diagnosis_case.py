@@ -131,7 +131,7 @@ def test_a_model_of_its_own_is_diagnosed_from_its_case_file(folder, eta, bias, i
     assert "## Thresholds" in (out / "report.md").read_text()
 
 
-def test_the_file_itself_can_calibrate_its_thresholds(folder):
+def test_the_file_itself_or_a_recording_can_calibrate_its_thresholds(folder):
     case = _case(folder)
     file = folder / "faulty-self.csv"
     _telemetry(case, file, eta=0.5, seed=3)
@@ -141,6 +141,14 @@ def test_the_file_itself_can_calibrate_its_thresholds(folder):
     assert result.exit_code == 0, cli_said(result)
     said = json.loads((out / "diagnosis.json").read_text())
     assert said["threshold_source"] == "the file's first 45 s, declared fault-free"
+    assert said["calibration"]["n_runs"] == 1 and said["isolated"] == ["pump"]
+    # or a fault-free recording of the same plant
+    healthy = folder / "healthy.csv"
+    _telemetry(case, healthy, seed=11)
+    result = runner.invoke(app, [*args, "--calibration-file", str(healthy)])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["threshold_source"] == "1 fault-free recorded file"
     assert said["calibration"]["n_runs"] == 1 and said["isolated"] == ["pump"]
 
 

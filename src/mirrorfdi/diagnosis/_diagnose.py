@@ -137,7 +137,7 @@ def calibrate(
                     f"diagnosed file every {step:.9g} s: thresholds hold at one rate."
                 )
             records.append((other.t, other.y, other.u))
-        what = f"{len(cal.files)} fault-free recorded files"
+        what = f"{len(cal.files)} fault-free recorded file" + ("s" if len(cal.files) > 1 else "")
     else:
         every = round(step / case.dt)
         if every < 1 or abs(every * case.dt - step) > 1e-6 * step:
@@ -152,7 +152,8 @@ def calibrate(
                 simulated_record(case, len(tel.t), every, cal.seed + i, cal.plant_tolerance)
             )
         spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
-        what = f"{cal.runs} fault-free simulated runs of the case's closed loop{spread}"
+        runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
+        what = f"{runs} of the case's closed loop{spread}"
     peaks = []
     for t, y, u in records:
         r = est.observe(t, y, u)
