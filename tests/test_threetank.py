@@ -163,6 +163,7 @@ def test_simulate_threetank_writes_the_telemetry_contract(tmp_path):
         assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow  # 100 s: 7 records of 1800 s; make demo runs the same reproduction
 def test_the_reproduction_diagnoses_the_demo_through_the_case_file(tmp_path):
     """`reproduce threetank` with MD alone: the isolability and one generic diagnosis of
     the demo scenario, scored against its truth (the figures docs/threetank.md prints)."""
