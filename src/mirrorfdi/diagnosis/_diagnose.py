@@ -191,6 +191,15 @@ def load_truth(path: Path, t: np.ndarray, *, states: bool = False) -> dict:
     return truth
 
 
+def _shown(path) -> str:
+    """``path`` relative to the working folder when inside it (what the user typed, and no
+    machine's folders in a committed report), else as given."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def diagnose(
     case: Case,
     path: Path,
@@ -257,8 +266,8 @@ def diagnose(
         )
     result = {
         "case": case.name,
-        "case_file": str(case.path),
-        "telemetry": str(path),
+        "case_file": _shown(case.path),
+        "telemetry": _shown(path),
         "samples": len(tel.t),
         "sample_step_s": tel.sample_step,
         "missing_samples": int(r["missing"].sum()),
