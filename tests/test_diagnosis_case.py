@@ -283,3 +283,13 @@ def test_a_diagnosis_is_scored_against_its_truth_by_hand():
     assert got["max_delay_s"] == 2.0 and got["false_alarms"] == 1
     assert got["wrongly_isolated"] == ["sensor 2"] and got["not_isolated"] == ["sensor 1"]
     assert got["size_error"] == {"pump": pytest.approx(0.05, abs=1e-12)}
+
+
+def test_a_calibration_segment_shorter_than_the_arming_is_refused(folder):
+    case = _case(folder)
+    file = folder / "short-segment.csv"
+    _telemetry(case, file, eta=0.5, seed=13)
+    args = ["diagnose", str(file), "--case", str(case), "--out", str(folder / "seg")]
+    result = runner.invoke(app, [*args, "--calibration-segment", "20"])
+    # armed after 25 s at 1 1/s, a dwell of 1.25 s
+    assert result.exit_code != 0 and "ends before the alarms are armed (25 s)" in cli_said(result)

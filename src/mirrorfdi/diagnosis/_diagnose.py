@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._case import Case, CaseError, nominal_run
+from ._case import Case, nominal_run
 from ._estimator import CaseEstimator, build_estimator
 from ._settings import (
     CalibrationSettings,
@@ -109,6 +109,15 @@ def statistics(r: dict) -> np.ndarray:
     return fdi_statistics(r["eta_hat"], r["fs_hat"])
 
 
+def _check_segment(cal: CalibrationSettings, d) -> None:
+    if cal.segment_s is not None and cal.segment_s <= d.arm_after_s + d.dwell_s:
+        raise ValueError(
+            f"the calibration segment, the file's first {cal.segment_s:g} s "
+            "(--calibration-segment or [calibration] segment_s), ends before the alarms "
+            f"are armed ({d.arm_after_s:g} s) and a dwell ({d.dwell_s:g} s) has passed."
+        )
+
+
 def calibrate(
     est: CaseEstimator, tel, cal: CalibrationSettings, say: Callable[[str], None]
 ) -> tuple[object, str]:
@@ -120,12 +129,8 @@ def calibrate(
     step = tel.sample_step
     records = []
     if cal.segment_s is not None:
+        _check_segment(cal, d)
         keep = tel.t <= tel.t[0] + cal.segment_s
-        if cal.segment_s <= d.arm_after_s + d.dwell_s:
-            raise CaseError(
-                f"case file {case.path}: [calibration] segment_s = {cal.segment_s:g} s ends "
-                f"before the alarms are armed ({d.arm_after_s:g} s) and a dwell has passed."
-            )
         records.append((tel.t[keep], tel.y[keep], tel.u[keep]))
         what = f"the file's first {cal.segment_s:g} s, declared fault-free"
     elif cal.files:
@@ -230,6 +235,7 @@ def diagnose(
             f"{decisions.arm_after_s:g} s (the estimator's start transient, [decisions] "
             "arm_after_s): a diagnosis needs a longer file."
         )
+    _check_segment(cal, decisions)  # before the seconds of design and calibration
     say("designing the observer along a nominal run")
     est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
     model = case.model

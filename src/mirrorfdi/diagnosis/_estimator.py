@@ -40,8 +40,8 @@ from ._case import Case
 from ._settings import DecisionSettings, EstimatorSettings
 
 #: RK4 steps are no longer than this share of the fastest time constant of the error
-#: dynamics $A - LC$ along the nominal run (h |eig| <= 0.5: RK4's error per step below
-#: 3e-4 of the mode's own change).
+#: dynamics $A - LC$ along the nominal run: at $h|\mu| = 0.5$ RK4's relative error per step
+#: on that mode is about $(h\mu)^5 / 5! = 2.6 \cdot 10^{-4}$.
 STEP_SHARE = 0.5
 
 
@@ -60,7 +60,8 @@ def _linearised(model, xs, us):
 def adaptation_gains(model, design, xs, us, phi_a2, phi_s2, rate, sensor_rate):
     r"""$\gamma_a$ (m,), $\gamma_s$ (q,) and the loop gains $k_a$, $k_s$ of the module
     docstring, at the nominal samples ``xs`` (N, n), ``us`` (N, m), for features of mean
-    squared norm ``phi_a2`` (m,), ``phi_s2`` (q,), adapting at ``rate`` (1/s)."""
+    squared norm ``phi_a2`` (m,), ``phi_s2`` (q,), the actuator channels adapting at
+    ``rate`` and the sensor channels at ``sensor_rate`` (1/s)."""
     a, c, g = _linearised(model, xs, us)
     lg, mg = np.asarray(design.gain), np.asarray(design.metric)
     e = np.asarray(model.sensor_fault_matrix())

@@ -18,12 +18,17 @@ input_scale = [5e-5, 5e-5]      # u_s of each faulty input (default: its RMS on 
 sensor_scale = [5e-3, ...]      # f_s scale of each sensor channel (default: 10 noise stds)
 adaptation_rate_per_s = 0.025   # the actuator channels' adaptation rate (default lambda / 4)
 sensor_adaptation_rate_per_s = 6.25e-4  # the sensor channels' (default 40 times slower)
+# also: sigma_a, sigma_s (leaks, 1/s; 0), warmup_s (5 / lambda), alpha, beta, eps (the
+# elastic net of MD: 0.01, 1, 1e-8), substeps (RK4 steps per sample; default from the
+# fastest mode of the error dynamics)
 
 [decisions]
 dwell_s = 12.5                  # and eta_window_s, eta_smooth_s, clear_after_s,
-                                # arm_after_s, grace_s, false_alarm_rate_per_run, margin,
-                                # actuator_floor, sensor_floor ([...], output units),
-                                # min_excitation ([...], input units)
+                                # arm_after_s, grace_s,
+                                # actuator_floor (0.05), sensor_floor ([...], output
+                                # units; default each sensor's scale), min_excitation
+                                # ([...], input units; 0), false_alarm_rate_per_run
+                                # (0.01), margin (1.2)
 
 [calibration]
 runs = 6                        # fault-free simulated runs under [controller]
