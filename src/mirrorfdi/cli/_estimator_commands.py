@@ -304,12 +304,12 @@ def _observe_case(system, case, method, telemetry, out) -> None:
     from ..diagnosis import (
         build_estimator,
         decision_settings,
+        estimates_figure,
         estimator_settings,
         load_case,
         nominal_run,
         read_case_telemetry,
     )
-    from ..plots import estimates_plot
 
     path = casestudies.get(system.value).CASE_FILE if case is None else case
     loaded = load_case(path)
@@ -327,17 +327,8 @@ def _observe_case(system, case, method, telemetry, out) -> None:
     with console.status(f"Observing {telemetry} ({tel.t.size} samples, {settings.method})"):
         r = est.observe(tel.t, tel.y, tel.u)
     np.savez_compressed(out / "estimates.npz", **r)
-    shown = loaded.raw.get("case", {})
-    estimates_plot(
-        loaded.model,
-        r,
-        tel.truth,
-        eta_hat=r["eta_hat"],
-        scale=float(shown.get("display_scale", 1.0)),
-        unit=str(shown.get("output_unit", "")),
-        input_unit=str(shown.get("input_unit", "")),
-        title=f"{loaded.name}: {settings.method.upper()} on {telemetry.name}",
-    ).savefig(out / "estimates.png", dpi=110)
+    title = f"{loaded.name}: {settings.method.upper()} on {telemetry.name}"
+    estimates_figure(loaded, r, tel.truth, title).savefig(out / "estimates.png", dpi=110)
     summary = {"case": loaded.name, "telemetry": str(telemetry), "method": settings.method}
     summary |= {"estimator": est.info, "samples": int(tel.t.size)}
     (out / "observe.json").write_text(json.dumps(summary, indent=2) + "\n")

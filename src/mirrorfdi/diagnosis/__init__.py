@@ -15,6 +15,7 @@ from ._compare import score as score
 from ._diagnose import calibrate as calibrate
 from ._diagnose import channels as channels
 from ._diagnose import diagnose as diagnose
+from ._diagnose import estimates_figure as estimates_figure
 from ._diagnose import load_truth as load_truth
 from ._diagnose import perturbed as perturbed
 from ._diagnose import read_case_telemetry as read_case_telemetry

@@ -196,6 +196,24 @@ def load_truth(path: Path, t: np.ndarray, *, states: bool = False) -> dict:
     return truth
 
 
+def estimates_figure(case: Case, r: dict, truth: dict | None, title: str):
+    """`mirrorfdi.plots.estimates_plot` of a case's estimates, in the units its ``[case]``
+    table names (``display_scale``, ``output_unit``, ``input_unit``)."""
+    from ..plots import estimates_plot
+
+    shown = case.raw.get("case", {})
+    return estimates_plot(
+        case.model,
+        r,
+        truth,
+        eta_hat=r["eta_hat"],
+        scale=float(shown.get("display_scale", 1.0)),
+        unit=str(shown.get("output_unit", "")),
+        input_unit=str(shown.get("input_unit", "")),
+        title=title,
+    )
+
+
 def _shown(path) -> str:
     """``path`` relative to the working folder when inside it (what the user typed, and no
     machine's folders in a committed report), else as given."""
@@ -221,7 +239,7 @@ def diagnose(
     against."""
     from ..decisions import detect
     from ..metrics import detection_metrics
-    from ..plots import estimates_plot, event_timeline_plot
+    from ..plots import event_timeline_plot
 
     say = progress or (lambda _msg: None)
     settings = estimator_settings(case, method)
@@ -288,16 +306,8 @@ def diagnose(
         "first_alarm_s": det.first_alarm_s(),
         "metrics": metrics,
     }
-    shown = case.raw.get("case", {})
-    estimates_plot(
-        model,
-        r,
-        true,
-        eta_hat=r["eta_hat"],
-        scale=float(shown.get("display_scale", 1.0)),
-        unit=str(shown.get("output_unit", "")),
-        input_unit=str(shown.get("input_unit", "")),
-        title=f"diagnosis of {Path(path).name} ({est.method.upper()})",
+    estimates_figure(
+        case, r, true, f"diagnosis of {Path(path).name} ({est.method.upper()})"
     ).savefig(out / "estimates.png", dpi=100)
     event_timeline_plot(
         r["t"],
