@@ -152,7 +152,7 @@ def calibrate(
                 "sampled like it."
             )
         for i in range(cal.runs):
-            say(f"calibrating: fault-free run {i + 1} of {cal.runs}")
+            say(f"calibrating: simulating fault-free run {i + 1} of {cal.runs}")
             records.append(
                 simulated_record(case, len(tel.t), every, cal.seed + i, cal.plant_tolerance)
             )
@@ -160,7 +160,8 @@ def calibrate(
         runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
         what = f"{runs} of the case's closed loop{spread}"
     peaks = []
-    for t, y, u in records:
+    for i, (t, y, u) in enumerate(records):
+        say(f"calibrating: observing fault-free record {i + 1} of {len(records)}")
         r = est.observe(t, y, u)
         peaks.append(dwell_peaks(t, statistics(r), dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s))
     calibration = thresholds_from_peaks(
