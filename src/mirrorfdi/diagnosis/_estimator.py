@@ -212,6 +212,11 @@ def build_estimator(
         "sensor_scale": dict(zip(model.sensor_fault_names, sensor_scale.tolist())),
         "nominal_samples": int(len(xs)),
     }
+    if s.method in ("ekf", "ukf"):  # no gain to design: one RK4 step per sample
+        x_scale = np.maximum(_rms(xs), 1e-9)
+        obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
+        info |= {"substeps": 1}
+        return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)
     design = design_observer_gain(model, xs, us, rate=s.rate)
     a, c, _ = _linearised(model, xs, us)
     fastest = max(
@@ -224,10 +229,6 @@ def build_estimator(
         "fastest_error_mode_per_s": fastest,
         "substeps": substeps,
     }
-    if s.method in ("ekf", "ukf"):
-        x_scale = np.maximum(_rms(xs), 1e-9)
-        obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
-        return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)
 
     # channel j: its own input and a constant of its scale; sensor j: a constant of its
     # scale. Mean squared norms along the nominal run, for the gain rule.

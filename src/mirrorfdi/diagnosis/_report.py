@@ -3,6 +3,23 @@
 from ..metrics import fmt, markdown_table
 
 
+def _estimator_sentence(method: str, est: dict, built: dict) -> str:
+    if method in ("ekf", "ukf"):
+        return (
+            f"{method.upper()} on the augmented state (x, eta, f_s), its random walks set by "
+            f"the adaptation rates, {fmt(est['adaptation_rate'])} 1/s for the actuators and "
+            f"{fmt(est['sensor_adaptation_rate'])} 1/s for the sensors "
+            "(mirrorfdi.diagnosis._estimator); one RK4 step per sample."
+        )
+    return (
+        f"{method.upper()} with the fixed features (per actuator channel its own input and a "
+        "constant, per sensor channel a constant; docs/own-system.md). Contraction rate "
+        f"{fmt(est['rate'])} 1/s asked, {fmt(built['contraction_achieved_per_s'])} 1/s "
+        f"achieved along the nominal run ({built['nominal_samples']} samples); "
+        f"{built['substeps']} RK4 step(s) per sample."
+    )
+
+
 def diagnosis_report(result: dict) -> str:
     """The report: what was read, the estimator, the thresholds and where they came from,
     the events, and against a truth the detections and false alarms."""
@@ -19,12 +36,7 @@ def diagnosis_report(result: dict) -> str:
         "",
         "## Estimator",
         "",
-        f"{result['method'].upper()} with the fixed features (per actuator channel its own "
-        "input and a constant, per sensor channel a constant; docs/own-system.md). "
-        f"Contraction rate {fmt(est['rate'])} 1/s asked, "
-        f"{fmt(built['contraction_achieved_per_s'])} 1/s achieved along the nominal run "
-        f"({built['nominal_samples']} samples); "
-        f"{built['substeps']} RK4 step(s) per sample.",
+        _estimator_sentence(result["method"], est, built),
         "",
     ]
     if "loop_gain_actuators" in built:
