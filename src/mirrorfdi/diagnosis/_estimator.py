@@ -155,8 +155,8 @@ def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
     the adaptive observer's: random walks per s of $\rho_a\,0.1^2$ for $\eta$ and
     $\rho_s \sigma^2$ for $f_s$ (over one adaptation time constant, a walk of 0.1 in
     effectiveness and of one sensor scale), $\lambda\,(10^{-4} x)^2$ for the states;
-    $P_0$ = (1e-2 x)^2, 1e-2, (0.1 sigma)^2. On the spacecraft (rho_a = 1.25 1/s) this gives
-    its tuned 1e-2 for eta. A start, not a tuned choice."""
+    $P_0$ = (1e-2 x)^2, 1e-2, (0.1 sigma)^2. On the spacecraft (rho_a = 1.25 1/s) this
+    gives 1.25e-2 for eta, near its tuned 1e-2. A start, not a tuned choice."""
     from ..observers import AugmentedEKF, AugmentedUKF
 
     m = case.model.n_actuator_faults
