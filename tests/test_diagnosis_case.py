@@ -293,3 +293,72 @@ def test_a_calibration_segment_shorter_than_the_arming_is_refused(folder):
     result = runner.invoke(app, [*args, "--calibration-segment", "20"])
     # armed after 25 s at 1 1/s, a dwell of 1.25 s
     assert result.exit_code != 0 and "ends before the alarms are armed (25 s)" in cli_said(result)
+
+
+def _estimator(case_path, method="md"):
+    from mirrorfdi.diagnosis import (
+        build_estimator,
+        decision_settings,
+        estimator_settings,
+        nominal_run,
+    )
+
+    case = load_case(case_path)
+    s = estimator_settings(case, method)
+    return build_estimator(case, s, decision_settings(case, s.rate), nominal_run(case), 0.1)
+
+
+@pytest.mark.parametrize("method", ["md", "ekf"])
+def test_a_hypothesis_frees_only_its_channels_and_all_of_them_is_the_estimator(folder, method):
+    """The hypotheses run as one vectorised program: the one with every channel free and
+    the sensors at their own rate is the estimator `observe` runs (to rounding), and a
+    channel outside a hypothesis keeps its estimate at zero (the filters': frozen)."""
+    from mirrorfdi.diagnosis import read_case_telemetry
+    from mirrorfdi.diagnosis._hypotheses import fault_hypotheses, observe_hypotheses
+
+    case = _case(folder)
+    file = folder / "faulty-hyp.csv"
+    _telemetry(case, file, eta=0.6, bias=0.02, seed=5)
+    est = _estimator(case, method)
+    tel = read_case_telemetry(load_case(case), file)
+    hyps = fault_hypotheses(3, 3)
+    runs = observe_hypotheses(est, tel.t, tel.y, tel.u, hyps)
+    alone = est.observe(tel.t, tel.y, tel.u)
+    every = hyps.index((0, 1, 2))
+    for key in ("fa_hat", "fs_hat", "r", "eta_hat"):
+        np.testing.assert_allclose(runs[key][every], alone[key], rtol=1e-9, atol=1e-12)
+    exact = 0.0 if method == "md" else 1e-4  # a frozen filter state moves by 1e-6 of its walk
+    for i, h in enumerate(hyps):
+        assert np.abs(runs["fa_hat"][i]).max() <= exact or 0 in h
+        for j in (1, 2):
+            assert np.abs(runs["fs_hat"][i][:, j - 1]).max() <= exact * 1e-2 or j in h
+
+
+@pytest.mark.parametrize(
+    "eta, bias, isolated",
+    [(0.5, 0.0, ["pump"]), (1.0, 0.05, ["sensor 2"])],
+    ids=["pump loss", "sensor bias"],
+)
+def test_hypotheses_isolate_the_one_fault_of_a_model_of_its_own(tmp_path, eta, bias, isolated):
+    """The set-point's wave at a fifth of the other tests' (what the observer's held
+    measurement lags behind between samples leaves a fault-free residual of 3 noise stds at
+    the full wave, 1.2 at a fifth); the pump's weights then converge slowly, and its loss is
+    a fit by the share of the no-fault residual it leaves (8e-5, measured)."""
+    case = _case(tmp_path, amplitude=0.05)
+    file = tmp_path / "faulty.csv"
+    _telemetry(case, file, eta=eta, bias=bias)
+    out = tmp_path / "out"
+    args = ["diagnose", str(file), "--case", str(case), "--out", str(out)]
+    result = runner.invoke(app, [*args, "--isolation", "hypotheses"])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["isolated"] == isolated, said["events"]
+    iso = said["isolation"]
+    assert iso["mode"] == "hypotheses" and iso["hypotheses"] == 7
+    assert iso["fit_threshold"] >= 2.0  # never below the number of outputs
+    assert iso["samples_diagnosed_as"]["none fits"] < 300  # of 1201: the onset's windows
+    with np.load(out / "estimates.npz") as est:
+        assert est["hypothesis_fit"].shape == (7, 1201)
+    assert (out / "hypotheses.png").stat().st_size > 0
+    if eta != 1.0:
+        assert all(abs(e["size"] - eta) < 0.1 for e in said["events"])

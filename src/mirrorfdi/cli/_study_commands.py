@@ -92,6 +92,11 @@ class WheelDecisions(enum.StrEnum):
     observer = "observer"
 
 
+class Isolation(enum.StrEnum):
+    thresholds = "thresholds"
+    hypotheses = "hypotheses"
+
+
 class Executor(enum.StrEnum):
     local = "local"
     ray = "ray"
@@ -113,6 +118,12 @@ def diagnose(
     ),
     method: Method | None = typer.Option(
         None, help="Estimator: md, gd, ekf or ukf (default: the case's, else md)."
+    ),
+    isolation: Isolation | None = typer.Option(
+        None,
+        help="Case: thresholds (each channel's estimate against its threshold) or hypotheses "
+        "(the fewest faulty channels whose estimator explains the outputs; docs/decisions.md) "
+        "(default: the case file's [decisions] isolation, else thresholds).",
     ),
     thresholds: Path | None = typer.Option(
         None, help="Spacecraft: take the thresholds from a `mirrorfdi reproduce` metrics.json."
@@ -176,12 +187,18 @@ def diagnose(
             system,
             case,
             method,
+            isolation,
             calibration_runs,
             calibration_segment,
             calibration_file,
             truth,
         )
         return
+    if isolation is not None:
+        raise typer.BadParameter(
+            "--isolation is for a case file (--case, or --system threetank); the spacecraft's "
+            "wheel decisions are chosen with --wheel-decisions."
+        )
     if calibration_segment is not None or calibration_file:
         raise typer.BadParameter(
             "--calibration-segment and --calibration-file are for a case file (--case); the "
@@ -263,13 +280,16 @@ def _print_events(result: dict) -> None:
 
 def _print_isolated(result: dict, out: Path) -> None:
     isolated = ", ".join(result["isolated"]) or "none"
+    figures = "estimates.png, events.png"
+    if result.get("isolation", {}).get("mode") == "hypotheses":
+        figures += ", hypotheses.png"
     console.print(
         f"isolated: {isolated}; [green]wrote[/] {out}/report.md, diagnosis.json, estimates.npz, "
-        "estimates.png, events.png"
+        f"{figures}"
     )
 
 
-def _diagnose_case(file, out, system, case, method, runs, segment, files, truth) -> None:
+def _diagnose_case(file, out, system, case, method, isolation, runs, segment, files, truth):
     """`diagnose` of a case file (``case``, or the shipped case study ``system``'s)."""
     import dataclasses
 
@@ -294,6 +314,7 @@ def _diagnose_case(file, out, system, case, method, runs, segment, files, truth)
             file,
             out,
             method=None if method is None else method.value,
+            isolation=None if isolation is None else isolation.value,
             truth=truth,
             calibration=cal,
             progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),

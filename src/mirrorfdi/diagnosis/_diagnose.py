@@ -120,9 +120,11 @@ def _check_segment(cal: CalibrationSettings, d) -> None:
 
 def calibrate(
     est: CaseEstimator, tel, cal: CalibrationSettings, say: Callable[[str], None]
-) -> tuple[object, str]:
+) -> tuple[object, str, object]:
     """Thresholds (`mirrorfdi.decisions.Calibration`) from the fault-free data of ``cal``
-    for a record like ``tel``, and a sentence saying what they came from."""
+    for a record like ``tel``, a sentence saying what they came from, and with isolation by
+    hypotheses the fit threshold $\\tau$ (a one-channel `Calibration` of the fault-free
+    peaks of $J_\\emptyset$, never below the number of outputs; else None)."""
     from ..decisions import dwell_peaks, thresholds_from_peaks
 
     case, d = est.case, est.decisions
@@ -159,11 +161,13 @@ def calibrate(
         spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
         runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
         what = f"{runs} of the case's closed loop{spread}"
-    peaks = []
+    peaks, fit_peaks = [], []
     for i, (t, y, u) in enumerate(records):
         say(f"calibrating: observing fault-free record {i + 1} of {len(records)}")
         r = est.observe(t, y, u)
         peaks.append(dwell_peaks(t, statistics(r), dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s))
+        if d.isolation == "hypotheses":
+            fit_peaks.append(_fault_free_fit_peak(est, t, y, u))
     calibration = thresholds_from_peaks(
         np.asarray(peaks),
         false_alarm_rate=d.false_alarm_rate_per_run,
@@ -172,7 +176,29 @@ def calibrate(
         dwell=d.dwell_s,
         arm_after=d.arm_after_s,
     )
-    return calibration, what
+    fit = None
+    if fit_peaks:
+        fit = thresholds_from_peaks(
+            np.asarray(fit_peaks)[:, None],
+            false_alarm_rate=d.false_alarm_rate_per_run,
+            margin=d.margin,
+            floor=float(case.model.n_outputs),
+            dwell=d.dwell_s,
+            arm_after=d.arm_after_s,
+        )
+    return calibration, what, fit
+
+
+def _fault_free_fit_peak(est: CaseEstimator, t, y, u) -> float:
+    """The dwell-held peak of $J_\\emptyset$ (`mirrorfdi.diagnosis._hypotheses`) on one
+    fault-free record: its estimator with no channel free."""
+    from ..decisions import dwell_peaks
+    from ._hypotheses import fit_statistic, observe_hypotheses
+
+    d = est.decisions
+    r = observe_hypotheses(est, t, y, u, ((),))["r"]
+    fit = fit_statistic(t, r, est.output_noise, d.fit_window_s)
+    return float(dwell_peaks(t, fit.T, dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s)[0])
 
 
 def load_truth(path: Path, t: np.ndarray, *, states: bool = False) -> dict:
@@ -224,18 +250,45 @@ def _shown(path) -> str:
         return str(path)
 
 
+def _hypothesis_names(hypotheses, names) -> list[str]:
+    return [" + ".join(names[c] for c in h) or "no fault" for h in hypotheses]
+
+
+def _isolation_json(decisions, hypotheses, fit_calibration, names) -> dict:
+    """diagnosis.json's ``isolation``: how channels were isolated, and with hypotheses
+    the fit threshold and how often each hypothesis was the diagnosis."""
+    if hypotheses is None:
+        return {"mode": "thresholds"}
+    best = hypotheses["best"]
+    labels = _hypothesis_names(hypotheses["hypotheses"], names)
+    chosen = {labels[i]: int(np.sum(best == i)) for i in np.unique(best[best >= 0])}
+    chosen["none fits"] = int(np.sum(best < 0))
+    return {
+        "mode": "hypotheses",
+        "max_faults": decisions.max_faults,
+        "fit_window_s": decisions.fit_window_s,
+        "fit_share": decisions.fit_share,
+        "hypotheses": len(labels),
+        "fit_threshold": float(fit_calibration.threshold[0]),
+        "fit_threshold_calibration": fit_calibration.to_json(("no fault",)),
+        "samples_diagnosed_as": chosen,
+    }
+
+
 def diagnose(
     case: Case,
     path: Path,
     out: Path,
     *,
     method: str | None = None,
+    isolation: str | None = None,
     truth: Path | None = None,
     calibration: CalibrationSettings | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Diagnose the telemetry at ``path`` for ``case`` (module docstring); write the
-    results into ``out`` and return diagnosis.json's content. ``calibration`` replaces the
+    results into ``out`` and return diagnosis.json's content. ``isolation`` replaces the
+    case file's ``[decisions] isolation``; ``calibration`` replaces the
     case file's ``[calibration]``; ``truth`` is a truth.npz on the file's samples to score
     against."""
     from ..decisions import detect
@@ -244,7 +297,7 @@ def diagnose(
 
     say = progress or (lambda _msg: None)
     settings = estimator_settings(case, method)
-    decisions = decision_settings(case, settings.rate)
+    decisions = decision_settings(case, settings.rate, isolation)
     cal = calibration_settings(case) if calibration is None else calibration
     tel = read_case_telemetry(case, path)
     span = float(tel.t[-1] - tel.t[0])
@@ -259,22 +312,41 @@ def diagnose(
     est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
     model = case.model
     names, kinds = channels(model)
-    calib, source = calibrate(est, tel, cal, say)
+    calib, source, fit_calibration = calibrate(est, tel, cal, say)
     say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
     r = est.observe(tel.t, tel.y, tel.u)
+    estimate = np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1)
+    statistic, threshold, hypotheses = statistics(r), calib.threshold, None
+    if decisions.isolation == "hypotheses":
+        from ._hypotheses import isolate
+
+        n = len(names)
+        say(f"isolating: every hypothesis of at most {decisions.max_faults} faulty channels")
+        hypotheses = isolate(
+            est, tel.t, tel.y, tel.u, float(fit_calibration.threshold[0]), estimate
+        )
+        statistic, threshold = hypotheses["isolated"].astype(float), np.full(n, 0.5)
+        estimate = hypotheses["estimate"]
     det = detect(
         r["t"],
-        statistics(r),
-        calib.threshold,
+        statistic,
+        threshold,
         dwell=decisions.dwell_s,
         clear_after=decisions.clear_after_s,
         arm_after=float(r["t"][0]) + decisions.arm_after_s,
         channels=names,
         kinds=kinds,
-        estimate=np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1),
+        estimate=estimate,
     )
     out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
+    saved = {k: r[k] for k in SAVED_ESTIMATES}
+    if hypotheses is not None:
+        saved |= {
+            "hypothesis_fit": hypotheses["fit"],
+            "hypothesis_best": hypotheses["best"],
+            "hypothesis_names": np.asarray(_hypothesis_names(hypotheses["hypotheses"], names)),
+        }
+    np.savez_compressed(out / "estimates.npz", **saved)
     true = tel.truth if truth is None else load_truth(truth, tel.t)
     metrics, active = None, np.zeros_like(det.alarm)
     if true is not None:
@@ -306,10 +378,22 @@ def diagnose(
         "isolated": [n for n, on in zip(names, det.alarm.any(axis=0)) if on],
         "first_alarm_s": det.first_alarm_s(),
         "metrics": metrics,
+        "isolation": _isolation_json(decisions, hypotheses, fit_calibration, names),
     }
     estimates_figure(
         case, r, true, f"diagnosis of {Path(path).name} ({est.method.upper()})"
     ).savefig(out / "estimates.png", dpi=100)
+    if hypotheses is not None:
+        from ..plots import hypothesis_fit_plot
+
+        hypothesis_fit_plot(
+            r["t"],
+            hypotheses["fit"],
+            _hypothesis_names(hypotheses["hypotheses"], names),
+            float(fit_calibration.threshold[0]),
+            best=hypotheses["best"],
+            title=f"hypotheses: {Path(path).name} ({est.method.upper()})",
+        ).savefig(out / "hypotheses.png", dpi=100)
     event_timeline_plot(
         r["t"],
         {est.method.upper(): det.alarm},

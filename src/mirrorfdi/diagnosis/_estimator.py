@@ -88,6 +88,9 @@ class CaseEstimator:
     input_scale: np.ndarray
     sensor_scale: np.ndarray
     info: dict
+    #: (p,) the outputs' noise stds that whiten residuals: the case's [noise], else a
+    #: thousandth of each output's RMS along the nominal run
+    output_noise: np.ndarray
 
     @property
     def method(self) -> str:
@@ -110,7 +113,7 @@ class CaseEstimator:
     def observe(self, t, y, u) -> dict[str, np.ndarray]:
         """The estimates on one record (t (N,) s, y (N, p), u (N, m) in the model's units),
         with eta_hat and the excitation (N, m) of every faulty input."""
-        from ..decisions import effectiveness, excitation
+        from ..decisions import excitation
         from ..observers import observe_telemetry
 
         model = self.case.model
@@ -129,25 +132,37 @@ class CaseEstimator:
                 "[telemetry] scale)."
             ) from err
         out = run.arrays()
-        d = self.decisions
-        faulty = np.asarray(run.u)[:, list(model.actuator_fault_inputs)]
+        out["eta_hat"] = self.effectiveness(out["t"], np.asarray(run.u), out["fa_hat"])
+        out["excitation"] = excitation(
+            out["t"],
+            np.asarray(run.u)[:, list(model.actuator_fault_inputs)],
+            window=self.decisions.eta_window_s,
+            smooth=self.decisions.eta_smooth_s,
+        )
+        return out
+
+    def effectiveness(self, t, u, fa_hat) -> np.ndarray:
+        """eta_hat (N, m) of the actuator-fault estimates ``fa_hat`` (N, m) under the inputs
+        ``u`` (N, n_inputs), each channel gated by its own excitation bound."""
+        from ..decisions import effectiveness
+
+        model, d = self.case.model, self.decisions
+        faulty = np.asarray(u)[:, list(model.actuator_fault_inputs)]
         window = {"window": d.eta_window_s, "smooth": d.eta_smooth_s}
-        # the excitation gate is per channel; effectiveness takes one bound, so gate per column
-        out["eta_hat"] = np.stack(
+        # effectiveness takes one bound, so gate column by column
+        return np.stack(
             [
                 effectiveness(
-                    out["t"],
+                    t,
                     faulty[:, [j]],
-                    out["fa_hat"][:, [j]],
+                    fa_hat[:, [j]],
                     min_excitation=float(d.min_excitation[j]),
                     **window,
                 )[:, 0]
                 for j in range(model.n_actuator_faults)
             ],
             axis=1,
-        ).reshape(len(out["t"]), model.n_actuator_faults)
-        out["excitation"] = excitation(out["t"], faulty, **window)
-        return out
+        ).reshape(len(t), model.n_actuator_faults)
 
 
 def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
@@ -212,11 +227,12 @@ def build_estimator(
         "sensor_scale": dict(zip(model.sensor_fault_names, sensor_scale.tolist())),
         "nominal_samples": int(len(xs)),
     }
+    output_noise = np.where(case.noise_std > 0, case.noise_std, 1e-3 * np.maximum(y_rms, 1e-9))
     if s.method in ("ekf", "ukf"):  # no gain to design: one RK4 step per sample
         x_scale = np.maximum(_rms(xs), 1e-9)
         obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
         info |= {"substeps": 1}
-        return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)
+        return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info, output_noise)
     design = design_observer_gain(model, xs, us, rate=s.rate)
     a, c, _ = _linearised(model, xs, us)
     fastest = max(
@@ -274,4 +290,4 @@ def build_estimator(
         warmup=s.warmup,
         dual=s.method == "md",
     )
-    return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info)
+    return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info, output_noise)

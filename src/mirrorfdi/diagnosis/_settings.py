@@ -29,6 +29,10 @@ dwell_s = 12.5                  # and eta_window_s, eta_smooth_s, clear_after_s,
                                 # units; default each sensor's scale), min_excitation
                                 # ([...], input units; 0), false_alarm_rate_per_run
                                 # (0.01), margin (1.2)
+isolation = "hypotheses"        # or "thresholds" (the default): how channels are isolated
+max_faults = 2                  # hypotheses: at most this many faulty channels at once
+fit_window_s = 50.0             # hypotheses: the residual's trailing window (5 / lambda)
+fit_share = 1e-3                # hypotheses: also a fit, what leaves this share of J_none
 
 [calibration]
 runs = 6                        # fault-free simulated runs under [controller]
@@ -72,7 +76,25 @@ _TIMES = {
     "arm_after_s": 25.0,
     "grace_s": 20.0,
 }
+#: Isolation by fault hypotheses (`mirrorfdi.diagnosis._hypotheses`): the residual's window
+#: in units of 1/lambda and the most channels a hypothesis holds. The window was chosen on 7
+#: three-tank records (the demo and the draws of seeds 100 to 105,
+#: benchmarks/threetank_hypotheses.py): 5, 10 and 20 / lambda isolated 14, 14 and 13 of the
+#: 14 faults with a wrong channel in 1, 1 and 3 records and median delays of 112, 143 and
+#: 224 s.
+FIT_WINDOW = 5.0
+#: A hypothesis also fits where it leaves at most this share of the no-fault hypothesis's
+#: residual: a large fault whose weights converge slowly (an input that varies little
+#: about its mean) leaves a residual above the fault-free one under the right hypothesis,
+#: yet a tiny share of what no fault leaves. On the same records the shares 0, 1e-3, 3e-3
+#: and 1e-2 isolated 14 of 14 faults each, with a wrong channel in 1, 1, 1 and 2 records.
+FIT_SHARE = 1e-3
+ISOLATIONS = ("thresholds", "hypotheses")
 _DECISION_KEYS = set(_TIMES) | {
+    "isolation",
+    "max_faults",
+    "fit_window_s",
+    "fit_share",
     "false_alarm_rate_per_run",
     "margin",
     "actuator_floor",
@@ -134,6 +156,10 @@ class DecisionSettings:
     actuator_floor: float
     sensor_floor: np.ndarray | None  # None: each sensor channel's scale
     min_excitation: np.ndarray
+    isolation: str = "thresholds"
+    max_faults: int = 2
+    fit_window_s: float = 50.0
+    fit_share: float = FIT_SHARE
 
     def to_json(self) -> dict:
         return {
@@ -242,8 +268,9 @@ def estimator_settings(case: Case, method: str | None = None) -> EstimatorSettin
     )
 
 
-def decision_settings(case: Case, rate: float) -> DecisionSettings:
-    """``[decisions]`` of ``case``, the times defaulting to multiples of 1 / ``rate``."""
+def decision_settings(case: Case, rate: float, isolation: str | None = None) -> DecisionSettings:
+    """``[decisions]`` of ``case``, the times defaulting to multiples of 1 / ``rate``;
+    ``isolation`` overrides the file's."""
     dec = _table(case, "decisions", _DECISION_KEYS)
     model = case.model
     times = {
@@ -267,6 +294,12 @@ def decision_settings(case: Case, rate: float) -> DecisionSettings:
     if margin < 1:
         raise CaseError(f"{_where(case.path, 'decisions', 'margin')} must be >= 1, got {margin}.")
     sensor_floor = dec.get("sensor_floor")
+    isolation = isolation or dec.get("isolation", "thresholds")
+    if isolation not in ISOLATIONS:
+        raise CaseError(
+            f"{_where(case.path, 'decisions', 'isolation')} {isolation!r}: expected one of "
+            f"{', '.join(ISOLATIONS)}."
+        )
     gate = dec.get("min_excitation", [0.0] * model.n_actuator_faults)
     return DecisionSettings(
         **times,
@@ -291,6 +324,14 @@ def decision_settings(case: Case, rate: float) -> DecisionSettings:
         ),
         min_excitation=_vector(
             case.path, "decisions", "min_excitation", gate, model.n_actuator_faults, "faulty inputs"
+        ),
+        isolation=isolation,
+        max_faults=_count(case, "decisions", "max_faults", dec.get("max_faults", 2), 1),
+        fit_window_s=_number(
+            case.path, "decisions", "fit_window_s", dec.get("fit_window_s", FIT_WINDOW / rate)
+        ),
+        fit_share=_number(
+            case.path, "decisions", "fit_share", dec.get("fit_share", FIT_SHARE), positive=False
         ),
     )
 

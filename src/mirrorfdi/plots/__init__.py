@@ -6,6 +6,7 @@ matplotlib state and work headless.
 
 from ._comparison_plots import channel_comparison_plot as channel_comparison_plot
 from ._comparison_plots import event_timeline_plot as event_timeline_plot
+from ._comparison_plots import hypothesis_fit_plot as hypothesis_fit_plot
 from ._comparison_plots import state_error_plot as state_error_plot
 from ._estimates_plot import estimates_plot as estimates_plot
 from ._estimates_plot import lyapunov_plot as lyapunov_plot

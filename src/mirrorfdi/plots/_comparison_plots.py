@@ -98,3 +98,41 @@ def event_timeline_plot(
     if title:
         fig.suptitle(title)
     return fig
+
+
+def hypothesis_fit_plot(
+    t: np.ndarray,
+    fit: np.ndarray,
+    labels: list[str],
+    tau: float,
+    *,
+    best: np.ndarray | None = None,
+    title: str | None = None,
+) -> Figure:
+    """The fit statistic $J_H(t)$ (H, N) of every fault hypothesis (log scale) against the
+    fit threshold ``tau`` (dashed): the no-fault hypothesis in black, those that were ever
+    the diagnosis (``best`` (N,), -1 for none) in colour, the rest in grey."""
+    fig = Figure(figsize=(12.0, 4.2), layout="constrained")
+    ax = fig.subplots()
+    fit = np.asarray(fit)
+    chosen = [] if best is None else [int(i) for i in np.unique(best[best > 0])]
+    for i, label in enumerate(labels):
+        if i == 0:
+            ax.plot(t, fit[i], color="k", lw=1.2, label=label)
+        elif i in chosen:
+            ax.plot(t, fit[i], color=f"C{chosen.index(i)}", lw=1.2, label=label)
+        else:
+            ax.plot(t, fit[i], color="0.75", lw=0.6)
+    ax.axhline(tau, color="k", ls="--", lw=1, label="fit threshold")
+    ax.set_yscale("log")
+    ax.set_xlim(t[0], t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("whitened residual, window mean")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="upper right", fontsize="small", ncols=2)
+    ax.set_title(
+        "a hypothesis fits below the threshold; the fewest channels that fit win", fontsize="medium"
+    )
+    if title:
+        fig.suptitle(title)
+    return fig
