@@ -242,8 +242,8 @@ def test_the_spacecrafts_options_are_refused_for_another_case(tmp_path):
     )
     result = runner.invoke(app, ["reproduce", "--out", out, "--draws", "2"])
     assert result.exit_code != 0 and "--draws: an option of the three-tank" in cli_said(result)
-    result = runner.invoke(app, ["train", "threetank", "--out", out])
-    assert result.exit_code != 0 and "uses the fixed features" in cli_said(result)
+    result = runner.invoke(app, ["train", "--out", out])
+    assert result.exit_code != 0 and "or give --case" in cli_said(result)
 
 
 def test_a_diagnosis_is_scored_against_its_truth_by_hand():
@@ -362,3 +362,33 @@ def test_hypotheses_isolate_the_one_fault_of_a_model_of_its_own(tmp_path, eta, b
     assert (out / "hypotheses.png").stat().st_size > 0
     if eta != 1.0:
         assert all(abs(e["size"] - eta) < 0.1 for e in said["events"])
+
+
+def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path):
+    """`train --case` on the two tanks (a few short runs, a few hundred steps), then
+    `diagnose --case --trained`: the learned features find the pump's loss, and only it."""
+    case = _case(tmp_path)
+    case.write_text(
+        case.read_text()
+        + "\n[training]\nruns = 8\nvalidation_runs = 4\ntest_runs = 4\nmax_steps = 200\n"
+    )
+    trained = tmp_path / "trained"
+    result = runner.invoke(app, ["train", "--case", str(case), "--out", str(trained)])
+    assert result.exit_code == 0, cli_said(result)
+    meta = json.loads((trained / "metadata.json").read_text())
+    assert meta["case"] == "two tanks" and meta["dataset"]["n_train"] == 8
+    # the spacecraft's times in units of its 0.2 s time constant, here 1 s: windows of 25 s
+    assert meta["dataset"]["distribution"]["min_duration"] == pytest.approx(25.0)
+    assert meta["training"]["fa"]["passthrough"] == [2]  # the pump's input, after x (2)
+    file = tmp_path / "faulty.csv"
+    _telemetry(case, file, eta=0.5)
+    out = tmp_path / "out"
+    args = ["diagnose", str(file), "--case", str(case), "--out", str(out)]
+    result = runner.invoke(app, [*args, "--trained", str(trained)])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["estimator"]["built"]["features"].startswith("learned")
+    assert said["isolated"] == ["pump"], said["events"]
+    assert all(abs(e["size"] - 0.5) < 0.1 for e in said["events"])
+    result = runner.invoke(app, [*args, "--trained", str(trained), "--method", "ekf"])
+    assert result.exit_code != 0 and "adaptive observers (md, gd)" in cli_said(result)

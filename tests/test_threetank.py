@@ -187,3 +187,39 @@ def test_the_reproduction_diagnoses_the_demo_through_the_case_file(tmp_path):
     assert said["case"] == "three-tank benchmark" and "pump 1" in said["isolated"]
     for name in ("report.md", "events.png", "isolability/angles.png", "demo/md/report.md"):
         assert (out / name).stat().st_size > 0, name
+
+
+def test_the_demos_pump_and_sensor_faults_are_isolated_by_hypotheses(tmp_path):
+    """`diagnose --system threetank` on the demo telemetry (pump 1 at 60 % from 600 s,
+    level 3 +2 cm over [900, 1500] s, 0.5 mm noise): the case file isolates by fault
+    hypotheses, and finds both faults and no other channel. The delays are what
+    docs/threetank.md prints (measured 81 s for level 3 and 121 s for pump 1, with
+    this seed)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from helpers import cli_said
+    from mirrorfdi.cli._app import app
+
+    runner = CliRunner()
+    sim = tmp_path / "sim"
+    result = runner.invoke(
+        app,
+        ["simulate", "threetank", "--scenario", "demo", "--noise", "5e-4", "--out", str(sim)],
+    )
+    assert result.exit_code == 0, cli_said(result)
+    out = tmp_path / "diag"
+    args = ["diagnose", str(sim / "telemetry.csv"), "--system", "threetank", "--out", str(out)]
+    result = runner.invoke(app, [*args, "--truth", str(sim / "truth.npz")])
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((out / "diagnosis.json").read_text())
+    assert said["isolation"]["mode"] == "hypotheses" and said["isolation"]["hypotheses"] == 16
+    assert said["isolated"] == ["pump 1", "level 3"], said["events"]
+    per = said["metrics"]["channels"]
+    assert per["pump 1"]["detected"] == 1 and per["level 3"]["detected"] == 1
+    assert sum(v["false_alarms"] for v in per.values()) == 0
+    pump = [e["size"] for e in said["events"] if e["channel"] == "pump 1"]
+    assert all(abs(s - 0.6) < 0.05 for s in pump)
+    (bias,) = [e["size"] for e in said["events"] if e["channel"] == "level 3"]
+    assert abs(bias - 0.02) < 0.005

@@ -81,16 +81,6 @@ def _scenario_of(system: "SystemName", scenario: "ScenarioName | None") -> str:
     return name
 
 
-def _estimators_of(system: "SystemName", command: str) -> None:
-    """The case studies with trained estimators: the spacecraft so far."""
-    if system is not SystemName.spacecraft:
-        raise ConfigurationError(
-            f"mirrorfdi {command} trains the spacecraft's learned features; the {system.value} "
-            "case's estimator uses the fixed features (per channel its input and a constant, "
-            "docs/own-system.md), which need no training."
-        )
-
-
 def _only_spacecraft(system: "SystemName | str", given: dict) -> None:
     """Refuse options of the spacecraft's model for another case study (``system``, or the
     name of a case file's system), by name."""

@@ -12,7 +12,6 @@ from .. import __version__
 from ._app import (
     ScenarioName,
     SystemName,
-    _estimators_of,
     _output_folder,
     _positive,
     app,
@@ -37,7 +36,12 @@ class TrainingMode(enum.StrEnum):
 
 @app.command()
 def train(
-    system: SystemName = typer.Argument(..., help="Case study whose estimators to train."),
+    system: SystemName = typer.Argument(
+        None, help="Case study whose estimators to train (or --case)."
+    ),
+    case: Path | None = typer.Option(
+        None, help="Case file (TOML) of your own system: learn its features (docs/own-system.md)."
+    ),
     quick: bool = typer.Option(False, help="A small data set and few steps (under 2 minutes)."),
     mode: TrainingMode | None = typer.Option(
         None, help="Training mode (default: the case study's, per-segment basis)."
@@ -53,9 +57,8 @@ def train(
 
     from .. import casestudies
 
-    _estimators_of(system, "train")
-
-    study = casestudies.get(system.value)
+    if system is None and case is None:
+        raise typer.BadParameter("name a case study (spacecraft, threetank) or give --case.")
     start = time.perf_counter()
     with Progress(
         TextColumn("{task.description}"),
@@ -78,9 +81,15 @@ def train(
             note = "" if loss is None else f"validation loss {loss:.4g}"
             bar.update(tasks[stage], completed=done, note=note)
 
-        meta = study.train(
-            out, quick=quick, mode=None if mode is None else mode.value, progress=progress
-        )
+        chosen = None if mode is None else mode.value
+        if case is not None or system is not SystemName.spacecraft:
+            from ..diagnosis import load_case, train_case
+
+            path = casestudies.get(system.value).CASE_FILE if case is None else case
+            meta = train_case(load_case(path), out, quick=quick, mode=chosen, progress=progress)
+        else:
+            study = casestudies.get(system.value)
+            meta = study.train(out, quick=quick, mode=chosen, progress=progress)
     wall = time.perf_counter() - start
     losses = ", ".join(f"{k} {v:.4g}" for k, v in meta["validation_loss"].items())
     console.print(

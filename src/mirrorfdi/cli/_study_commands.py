@@ -167,7 +167,9 @@ def diagnose(
         "when the file has wheel speeds; observer: always on the estimator.",
     ),
     trained: Path | None = typer.Option(
-        None, help="Spacecraft: learned features from a `mirrorfdi train` folder."
+        None,
+        help="Learned features from a `mirrorfdi train` folder (a case: `train --case`; "
+        "default: the fixed ones, or the case file's [estimator] trained).",
     ),
 ) -> None:
     """Diagnose recorded telemetry: estimator, calibrated decisions, events and a report."""
@@ -177,10 +179,10 @@ def diagnose(
             "noise": noise,
             "control_rate": control_rate,
             "calibration_cache": calibration_cache,
-            "trained": trained,
             "wheel_decisions": wheel_decisions is not WheelDecisions.auto,
         }
         _only_spacecraft(SystemName.threetank if case is None else str(case), given)
+
         _diagnose_case(
             file,
             out,
@@ -188,6 +190,7 @@ def diagnose(
             case,
             method,
             isolation,
+            trained,
             calibration_runs,
             calibration_segment,
             calibration_file,
@@ -289,7 +292,9 @@ def _print_isolated(result: dict, out: Path) -> None:
     )
 
 
-def _diagnose_case(file, out, system, case, method, isolation, runs, segment, files, truth):
+def _diagnose_case(
+    file, out, system, case, method, isolation, trained, runs, segment, files, truth
+):
     """`diagnose` of a case file (``case``, or the shipped case study ``system``'s)."""
     import dataclasses
 
@@ -315,6 +320,7 @@ def _diagnose_case(file, out, system, case, method, isolation, runs, segment, fi
             out,
             method=None if method is None else method.value,
             isolation=None if isolation is None else isolation.value,
+            trained=trained,
             truth=truth,
             calibration=cal,
             progress=lambda msg: status.update(msg[:1].upper() + msg[1:]),

@@ -10,6 +10,7 @@ from ._case import nominal_run as nominal_run
 from ._compare import alarms_from_events as alarms_from_events
 from ._compare import compare_methods as compare_methods
 from ._compare import comparison_table as comparison_table
+from ._compare import method_label as method_label
 from ._compare import runs_table as runs_table
 from ._compare import score as score
 from ._diagnose import calibrate as calibrate
@@ -23,9 +24,12 @@ from ._diagnose import simulated_record as simulated_record
 from ._estimator import CaseEstimator as CaseEstimator
 from ._estimator import adaptation_gains as adaptation_gains
 from ._estimator import build_estimator as build_estimator
+from ._estimator import channel_scales as channel_scales
 from ._settings import CalibrationSettings as CalibrationSettings
 from ._settings import DecisionSettings as DecisionSettings
 from ._settings import EstimatorSettings as EstimatorSettings
 from ._settings import calibration_settings as calibration_settings
 from ._settings import decision_settings as decision_settings
 from ._settings import estimator_settings as estimator_settings
+from ._training import train_case as train_case
+from ._training import training_setup as training_setup

@@ -52,6 +52,7 @@ _TABLES = {
     "estimator": None,  # read by the diagnosis layer; any keys
     "decisions": None,
     "calibration": None,
+    "training": None,
     "case": None,
 }
 

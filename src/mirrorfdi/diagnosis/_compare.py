@@ -56,6 +56,12 @@ def score(result: dict, truth: dict, model) -> dict:
     }
 
 
+def method_label(method: str) -> str:
+    """How a table names ``method``: ``md`` as MD, ``md:thresholds`` as MD (thresholds)."""
+    name, _, isolation = method.partition(":")
+    return name.upper() + (f" ({isolation})" if isolation else "")
+
+
 def compare_methods(
     case: Case,
     records: Sequence[tuple[str, Path, Path]],
@@ -65,8 +71,10 @@ def compare_methods(
     progress: Callable[[int, int, str], None] | None = None,
 ) -> dict:
     """Diagnose every ``(label, telemetry, truth.npz)`` record with every method into
-    ``out/label/method``; returns ``{"runs": [...], "by_method": {...}}`` and writes it as
-    comparison.json."""
+    ``out/label/method``; a method is an estimator (md, gd, ekf, ukf) with the case's
+    isolation, or ``estimator:isolation`` (``md:thresholds``) with the one it names (its
+    folder then ``md-thresholds``). Returns ``{"runs": [...], "by_method": {...}}`` and
+    writes it as comparison.json."""
     runs = []
     total = len(records) * len(methods)
     for i, (label, telemetry, truth_path) in enumerate(records):
@@ -74,9 +82,15 @@ def compare_methods(
             truth = {k: np.asarray(data[k]) for k in ("t", "eta", "fa", "fs")}
         for j, method in enumerate(methods):
             if progress is not None:
-                progress(i * len(methods) + j, total, f"{label} {method.upper()}")
+                progress(i * len(methods) + j, total, f"{label} {method_label(method)}")
+            estimator, _, isolation = method.partition(":")
             result = diagnose(
-                case, telemetry, out / label / method, method=method, truth=truth_path
+                case,
+                telemetry,
+                out / label / method.replace(":", "-"),
+                method=estimator,
+                isolation=isolation or None,
+                truth=truth_path,
             )
             runs.append({"record": label, "method": method, **score(result, truth, case.model)})
     if progress is not None:
@@ -118,7 +132,7 @@ def comparison_table(data: dict, sensor_scale: float = 1.0, sensor_unit: str = "
         sensor = b["median_sensor_error"]
         rows.append(
             [
-                method.upper(),
+                method_label(method),
                 f"{b['detected']}/{b['windows']}",
                 b["max_delay_s"],
                 b["false_alarms"],
@@ -146,7 +160,7 @@ def runs_table(data: dict) -> str:
     rows = [
         [
             r["record"],
-            r["method"].upper(),
+            method_label(r["method"]),
             f"{r['detected']}/{r['windows']}",
             r["max_delay_s"],
             r["false_alarms"],

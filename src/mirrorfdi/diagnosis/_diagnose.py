@@ -282,13 +282,15 @@ def diagnose(
     *,
     method: str | None = None,
     isolation: str | None = None,
+    trained: Path | None = None,
     truth: Path | None = None,
     calibration: CalibrationSettings | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Diagnose the telemetry at ``path`` for ``case`` (module docstring); write the
     results into ``out`` and return diagnosis.json's content. ``isolation`` replaces the
-    case file's ``[decisions] isolation``; ``calibration`` replaces the
+    case file's ``[decisions] isolation``, ``trained`` its ``[estimator] trained``;
+    ``calibration`` replaces the
     case file's ``[calibration]``; ``truth`` is a truth.npz on the file's samples to score
     against."""
     from ..decisions import detect
@@ -297,6 +299,8 @@ def diagnose(
 
     say = progress or (lambda _msg: None)
     settings = estimator_settings(case, method)
+    if trained is not None:
+        settings = dataclasses.replace(settings, trained=Path(trained))
     decisions = decision_settings(case, settings.rate, isolation)
     cal = calibration_settings(case) if calibration is None else calibration
     tel = read_case_telemetry(case, path)

@@ -193,41 +193,104 @@ def _kalman(case: Case, s: EstimatorSettings, sensor_scale, x_scale, noise):
     )
 
 
+def channel_scales(case: Case, settings: EstimatorSettings, nominal):
+    """Each faulty input's scale (its RMS along the fault-free run ``nominal``) and each
+    sensor channel's (ten noise stds; without noise, a thousandth of its output's RMS),
+    unless ``[estimator]`` gives them: (m,), (q,) in the model's units."""
+    model = case.model
+    us, ys = np.asarray(nominal.u_cmd), np.asarray(nominal.y)
+    u_rms = _rms(us[:, list(model.actuator_fault_inputs)])
+    input_scale = (
+        settings.input_scale
+        if settings.input_scale is not None
+        else np.where(u_rms > 0, u_rms, 1.0)
+    )
+    e = np.abs(np.asarray(model.sensor_fault_matrix()))
+    fallback = 1e-3 * np.maximum(e.T @ _rms(ys), 1e-9)
+    sensor_scale = (
+        settings.sensor_scale
+        if settings.sensor_scale is not None
+        else np.where(case.noise_std @ e > 0, 10.0 * (case.noise_std @ e), fallback)
+    )
+    return input_scale, sensor_scale
+
+
+def _features(case: Case, trained, input_scale, sensor_scale, xs, us):
+    """The feature maps, their masks, priors and mean squared norms along the nominal
+    samples: the fixed per-channel ones, or those `train_case` wrote into ``trained``."""
+    import jax
+
+    from ..observers import ChannelConstants, ChannelInputAndBias, channel_mask
+
+    model = case.model
+    m, q = model.n_actuator_faults, model.n_sensor_faults
+    faulty = list(model.actuator_fault_inputs)
+    if trained is None:
+        # channel j: its own input and a constant of its scale; sensor j: a constant of its
+        # scale
+        phi_a2 = np.mean(us[:, faulty] ** 2, axis=0) + input_scale**2
+        return (
+            ChannelInputAndBias(faulty, input_scale),
+            ChannelConstants(sensor_scale),
+            channel_mask(m, 2),
+            channel_mask(q, 1),
+            (None, None),
+            (phi_a2, sensor_scale**2),
+        )
+    from ..learning import load_estimators
+
+    est_a, est_s, meta = load_estimators(trained, model)
+    priors = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
+    norms = []
+    for phi in (est_a.features, est_s.features):
+        values = jax.vmap(phi)(jnp.asarray(xs), jnp.asarray(us))
+        norms.append(float(np.mean(np.sum(np.square(np.asarray(values)), axis=1))))
+    return (
+        est_a.features,
+        est_s.features,
+        None,
+        None,
+        priors,
+        (np.full(m, norms[0]), np.full(q, norms[1])),
+    )
+
+
 def build_estimator(
-    case: Case, settings: EstimatorSettings, decisions: DecisionSettings, nominal, sample_step
+    case: Case,
+    settings: EstimatorSettings,
+    decisions: DecisionSettings,
+    nominal,
+    sample_step,
 ) -> CaseEstimator:
     """The estimator of ``settings.method`` for ``case``, its scales and gains from the
     fault-free closed loop ``nominal`` (a `Trajectory` at the operating points), integrating
-    records sampled every ``sample_step`` s."""
+    records sampled every ``sample_step`` s; with the fixed features, or the learned ones
+    of the `train_case` folder ``settings.trained`` (MD and GD only)."""
     from ..adaptation import ElasticNet
     from ..observers import (
         AdaptiveObserver,
-        ChannelConstants,
-        ChannelInputAndBias,
-        channel_mask,
         design_observer_gain,
     )
 
     model = case.model
     s = settings
+    trained = s.trained
     xs, us, ys = (np.asarray(a) for a in (nominal.x, nominal.u_cmd, nominal.y))
     m, q = model.n_actuator_faults, model.n_sensor_faults
-    u_rms = _rms(us[:, list(model.actuator_fault_inputs)])
-    input_scale = s.input_scale if s.input_scale is not None else np.where(u_rms > 0, u_rms, 1.0)
+    input_scale, sensor_scale = channel_scales(case, s, nominal)
     y_rms = _rms(ys)
-    e = np.abs(np.asarray(model.sensor_fault_matrix()))
-    fallback = 1e-3 * np.maximum(e.T @ y_rms, 1e-9)  # no noise given: a thousandth of the signal
-    sensor_scale = (
-        s.sensor_scale
-        if s.sensor_scale is not None
-        else np.where(case.noise_std @ e > 0, 10.0 * (case.noise_std @ e), fallback)
-    )
     info = {
         "input_scale": dict(zip(model.actuator_fault_names, input_scale.tolist())),
         "sensor_scale": dict(zip(model.sensor_fault_names, sensor_scale.tolist())),
         "nominal_samples": int(len(xs)),
     }
     output_noise = np.where(case.noise_std > 0, case.noise_std, 1e-3 * np.maximum(y_rms, 1e-9))
+    if trained is not None and s.method not in ("md", "gd"):
+        raise ValueError(
+            f"learned features are for the adaptive observers (md, gd), not {s.method}: the "
+            "filters estimate eta and the sensor faults as states."
+        )
+    info["features"] = "fixed" if trained is None else f"learned ({trained})"
     if s.method in ("ekf", "ukf"):  # no gain to design: one RK4 step per sample
         x_scale = np.maximum(_rms(xs), 1e-9)
         obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
@@ -246,19 +309,16 @@ def build_estimator(
         "substeps": substeps,
     }
 
-    # channel j: its own input and a constant of its scale; sensor j: a constant of its
-    # scale. Mean squared norms along the nominal run, for the gain rule.
-    faulty = list(model.actuator_fault_inputs)
-    phi_a = ChannelInputAndBias(faulty, input_scale)
-    phi_s = ChannelConstants(sensor_scale)
-    phi_a2 = np.mean(us[:, faulty] ** 2, axis=0) + input_scale**2
+    phi_a, phi_s, mask_a, mask_s, (wa0, ws0), (phi_a2, phi_s2) = _features(
+        case, trained, input_scale, sensor_scale, xs, us
+    )
     gamma_a, gamma_s, ka, ks = adaptation_gains(
         model,
         design,
         xs,
         us,
         phi_a2,
-        sensor_scale**2,
+        phi_s2,
         s.adaptation_rate,
         s.sensor_adaptation_rate,
     )
@@ -277,8 +337,10 @@ def build_estimator(
         metric=design.metric,
         actuator_features=phi_a,
         sensor_features=phi_s,
-        actuator_mask=channel_mask(m, 2),
-        sensor_mask=channel_mask(q, 1),
+        actuator_mask=mask_a,
+        sensor_mask=mask_s,
+        wa0=wa0,
+        ws0=ws0,
         gamma_a=jnp.asarray(gamma_a),
         gamma_s=jnp.asarray(gamma_s),
         sigma_a=s.sigma_a,

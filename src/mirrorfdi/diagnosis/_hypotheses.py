@@ -52,43 +52,49 @@ def fault_hypotheses(n_channels: int, max_faults: int) -> tuple[tuple[int, ...],
     )
 
 
+def _where_free(observer):
+    """The arrays of ``observer`` that a hypothesis sets (`_free`)."""
+    if hasattr(observer, "gamma_a"):
+        return observer.gamma_a, observer.gamma_s
+    return observer.q, observer.P0
+
+
 def _free(observer, on: np.ndarray, n_sensors: int, sensor_speedup: float):
-    """The arrays of ``observer`` to replace so that only the channels ``on`` (c,) adapt,
-    the sensor channels ``sensor_speedup`` times faster: an adaptive observer's gains, a
+    """The values of `_where_free` that let only the channels ``on`` (c,) adapt, the
+    sensor channels ``sensor_speedup`` times faster: an adaptive observer's gains, a
     filter's process noise (and prior) on the fault states."""
     m = on.shape[0] - n_sensors
     if hasattr(observer, "gamma_a"):
         ga = np.asarray(observer.gamma_a) * on[:m]
         gs = np.asarray(observer.gamma_s) * sensor_speedup * on[m:]
-        return (lambda o: (o.gamma_a, o.gamma_s)), (ga, gs)
+        return ga, gs
     n_states = observer.q.shape[0] - on.shape[0]
     keep = np.concatenate([np.ones(n_states), on])
     frozen = np.where(keep > 0, 1.0, FROZEN_SHARE)
     faster = np.concatenate([np.ones(n_states + m), np.full(n_sensors, sensor_speedup)])
     q, p0 = np.asarray(observer.q), np.asarray(observer.P0)
-    return (lambda o: (o.q, o.P0)), (q * frozen * faster, p0 * frozen)
+    return q * frozen * faster, p0 * frozen
 
 
 def restricted_observers(observer, hypotheses, n_sensors: int, n_channels: int, sensor_speedup=1.0):
-    """``observer`` once per hypothesis, stacked along a leading axis of its free arrays
-    (`_free`), and the function that puts them in: (where, stacked values)."""
-    where, values = None, []
+    """The values of `_where_free` for each hypothesis, stacked along a leading axis."""
+    values = []
     for h in hypotheses:
         on = np.zeros(n_channels)
         on[list(h)] = 1.0
-        where, v = _free(observer, on, n_sensors, sensor_speedup)
-        values.append(v)
-    stacked = tuple(jnp.asarray(np.stack([v[i] for v in values])) for i in range(len(values[0])))
-    return where, stacked
+        values.append(_free(observer, on, n_sensors, sensor_speedup))
+    return tuple(jnp.asarray(np.stack([v[i] for v in values])) for i in range(len(values[0])))
 
 
 @eqx.filter_jit
-def _hypothesis_residuals(system, observer, where, stacked, t, y, u, h, substeps):
+def _hypothesis_residuals(system, observer, stacked, t, y, u, h):
+    # one program for every hypothesis: the free arrays are data (a lambda passed in
+    # would be a new static argument, and a new compilation, on every call)
     from ..observers._runs import _along, _offline
 
     def one(values):
-        obs = eqx.tree_at(where, observer, values)
-        states = _offline(system, obs, t, y, u, h, substeps)
+        obs = eqx.tree_at(_where_free, observer, values)
+        states = _offline(system, obs, t, y, u, h, 1)
         run = _along(system, obs, t, states, y, u, jnp.zeros(t.shape, dtype=bool))
         return run.r, run.fa_hat, run.fs_hat
 
@@ -169,14 +175,12 @@ def observe_hypotheses(est, t, y, u, hypotheses, *, sensor_speedup: float = 1.0)
     y, u = _hold_last(y, missing), _hold_last(u, missing)
     obs = eqx.tree_at(lambda o: o.x_hat0, est.observer, jnp.asarray(est.initial_state(y[0])))
     n_channels = model.n_actuator_faults + model.n_sensor_faults
-    where, stacked = restricted_observers(
+    stacked = restricted_observers(
         obs, hypotheses, model.n_sensor_faults, n_channels, sensor_speedup
     )
     r, fa_hat, fs_hat = (
         np.asarray(a)
-        for a in _hypothesis_residuals(
-            model, obs, where, stacked, *map(jnp.asarray, (t, y, u)), delta, 1
-        )
+        for a in _hypothesis_residuals(model, obs, stacked, *map(jnp.asarray, (t, y, u, delta)))
     )
     eta_hat = np.stack([est.effectiveness(t, u, fa) for fa in fa_hat])
     return {"t": t, "r": r, "fa_hat": fa_hat, "fs_hat": fs_hat, "eta_hat": eta_hat}

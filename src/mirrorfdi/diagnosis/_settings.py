@@ -20,7 +20,8 @@ adaptation_rate_per_s = 0.025   # the actuator channels' adaptation rate (defaul
 sensor_adaptation_rate_per_s = 6.25e-4  # the sensor channels' (default 40 times slower)
 # also: sigma_a, sigma_s (leaks, 1/s; 0), warmup_s (5 / lambda), alpha, beta, eps (the
 # elastic net of MD: 0.01, 1, 1e-8), substeps (RK4 steps per sample; default from the
-# fastest mode of the error dynamics)
+# fastest mode of the error dynamics), trained (a `mirrorfdi train --case` folder,
+# relative to this file: its learned features instead of the fixed ones; MD and GD)
 
 [decisions]
 dwell_s = 12.5                  # and eta_window_s, eta_smooth_s, clear_after_s,
@@ -66,6 +67,7 @@ _ESTIMATOR_KEYS = {
     "beta",
     "eps",
     "substeps",
+    "trained",
 }
 #: The decision times in units of the observer's time constant 1/lambda (module docstring).
 _TIMES = {
@@ -132,11 +134,13 @@ class EstimatorSettings:
     warmup: float
     elastic_net: dict
     substeps: int | None
+    trained: Path | None = None
 
     def to_json(self) -> dict:
         out = dataclasses.asdict(self)
         for k in ("input_scale", "sensor_scale"):
             out[k] = None if out[k] is None else np.asarray(out[k]).tolist()
+        out["trained"] = None if self.trained is None else str(self.trained)
         return out
 
 
@@ -239,6 +243,9 @@ def estimator_settings(case: Case, method: str | None = None) -> EstimatorSettin
         if k in est
     }
     substeps = est.get("substeps")
+    trained = est.get("trained")
+    if trained is not None and not isinstance(trained, str):
+        raise CaseError(f"{_where(case.path, 'estimator', 'trained')} must be a folder's path.")
     return EstimatorSettings(
         method=method,
         rate=rate,
@@ -265,6 +272,7 @@ def estimator_settings(case: Case, method: str | None = None) -> EstimatorSettin
         warmup=number.get("warmup_s", 5.0 / rate),
         elastic_net={k: number.get(k, v) for k, v in ELASTIC_NET.items()},
         substeps=None if substeps is None else _count(case, "estimator", "substeps", substeps, 1),
+        trained=None if trained is None else case.path.parent / trained,
     )
 
 

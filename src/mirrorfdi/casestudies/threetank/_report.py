@@ -1,6 +1,6 @@
 """report.md of the three-tank reproduction."""
 
-from ...diagnosis import comparison_table, runs_table
+from ...diagnosis import comparison_table, method_label, runs_table
 
 
 def reproduction_report(data: dict, geometry: dict, methods) -> str:
@@ -9,6 +9,9 @@ def reproduction_report(data: dict, geometry: dict, methods) -> str:
         "",
         "Generic diagnosis of the shipped case file (`mirrorfdi diagnose --system threetank`) "
         "with the fixed features; thresholds from 6 fault-free simulated runs per diagnosis. "
+        "Every method isolates by fault hypotheses (the case file's [decisions] isolation: "
+        "the fewest of at most two faulty channels whose estimator explains the levels); MD "
+        "(thresholds) isolates by its per-channel thresholds instead, for reference. "
         "docs/threetank.md explains the set-up.",
         "",
         f"## Isolability (order R = {geometry['order']}, every 10 s over 1800 s)",
@@ -27,7 +30,12 @@ def reproduction_report(data: dict, geometry: dict, methods) -> str:
         "![events](events.png)",
         "",
     ]
-    lines += [f"![{m.upper()}](demo/{m}/estimates.png)\n" for m in methods]
+    lines += [
+        f"![{method_label(m)}](demo/{m.replace(':', '-')}/{figure}.png)\n"
+        for m in methods
+        for figure in ("estimates", "hypotheses")
+        if figure == "estimates" or ":" not in m
+    ]
     if data["held_out"] is not None:
         lines += [
             "",

@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 
 METHODS = ("md", "gd", "ekf", "ukf")
+#: Beside the case's isolation by hypotheses, MD isolating by its per-channel thresholds:
+#: what the hypotheses change.
+REFERENCE = "md:thresholds"
 #: The first seed of the held-out draws (`random_scenario`); the tuning used 100 to 105.
 HELD_OUT_SEED = 200
 
@@ -59,12 +62,13 @@ def reproduce(
 ) -> dict:
     """Write the reproduction into ``out``: isolability/, demo/ (telemetry, truth and one
     diagnosis per method), draws/ when ``draws`` > 0, comparison.json, events.png and
-    report.md. Returns the comparison."""
-    from ...diagnosis import alarms_from_events, compare_methods, load_case
+    report.md. Returns the comparison. With MD among ``methods``, `REFERENCE` runs too."""
+    from ...diagnosis import alarms_from_events, compare_methods, load_case, method_label
     from ...plots import event_timeline_plot
     from . import CASE_FILE, random_scenario, scenario
 
     start = time.perf_counter()
+    methods = tuple(methods) + ((REFERENCE,) if "md" in methods else ())
     out.mkdir(parents=True, exist_ok=True)
     case = load_case(CASE_FILE)
     geometry = _isolability(case, out / "isolability")
@@ -86,8 +90,12 @@ def reproduce(
         active = np.concatenate([truth["eta"] != 1.0, truth["fs"] != 0.0], axis=1)
     names = tuple(case.model.actuator_fault_names) + tuple(case.model.sensor_fault_names)
     alarms = {
-        m.upper(): alarms_from_events(
-            t, json.loads((out / "demo" / m / "diagnosis.json").read_text())["events"], names
+        method_label(m): alarms_from_events(
+            t,
+            json.loads((out / "demo" / m.replace(":", "-") / "diagnosis.json").read_text())[
+                "events"
+            ],
+            names,
         )
         for m in methods
     }
