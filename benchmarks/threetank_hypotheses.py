@@ -80,8 +80,14 @@ def main() -> None:
     parser.add_argument("--windows", default="5,10,20", help="fit windows in units of 1/lambda")
     parser.add_argument("--method", default="md")
     parser.add_argument(
-        "--shares", default="0", help="relative fits: J_H <= share x J_none also fits"
+        "--shares", default="0.001", help="relative fits: J_H <= share x J_none also fits"
     )
+    parser.add_argument(
+        "--holds",
+        default="1",
+        help="hold channels isolated this long (units of the window) over unexplained stretches",
+    )
+    parser.add_argument("--speedups", default="slow,equal", help="the hypotheses' sensor rates")
     args = parser.parse_args()
     case = load_case(threetank.CASE_FILE)
     s = estimator_settings(case, args.method)
@@ -104,9 +110,12 @@ def main() -> None:
         ]
         free = [observe_hypotheses(est, t, y, u, ((),))["r"] for t, y, u in fault_free]
         grid = [
-            (float(w), float(sh)) for w in args.windows.split(",") for sh in args.shares.split(",")
+            (float(w), float(sh), float(hold))
+            for w in args.windows.split(",")
+            for sh in args.shares.split(",")
+            for hold in args.holds.split(",")
         ]
-        for w, share in grid:
+        for w, share, hold in grid:
             window = w / s.rate
             peaks = [
                 dwell_peaks(
@@ -121,13 +130,19 @@ def main() -> None:
             rows = {}
             for (label, t, _, _, active), r in zip(data, runs):
                 fit = fit_statistic(t, r, est.output_noise, window)
-                isolated, _ = minimal_diagnoses(fit, hypotheses, len(names), tau, share)
+                confirmed = round(hold * window / float(t[1] - t[0]))
+                isolated, _ = minimal_diagnoses(fit, hypotheses, len(names), tau, share, confirmed)
                 isolated &= (t >= dec.arm_after_s)[:, None]
                 found, wrong = score(t, isolated, active, names, dec.dwell_s, dec.grace_s)
-                rows[label] = {"isolated_after_s": found, "wrongly_isolated_s": wrong}
+                rises = int(np.sum(np.diff(isolated.astype(int), axis=0) == 1))
+                rows[label] = {
+                    "isolated_after_s": found,
+                    "wrongly_isolated_s": wrong,
+                    "alarm_onsets": rises,
+                }
             delays = [d for row in rows.values() for d in row["isolated_after_s"].values()]
             hits = [d for d in delays if d is not None]
-            key = f"{speedup_label}, window {w:g}/lambda, share {share:g}"
+            key = f"{speedup_label}, window {w:g}/lambda, share {share:g}, hold {hold:g}"
             table[key] = {
                 "fit_threshold": tau,
                 "faults_isolated": f"{len(hits)}/{len(delays)}",
@@ -135,6 +150,7 @@ def main() -> None:
                     bool(r["wrongly_isolated_s"]) for r in rows.values()
                 ),
                 "median_delay_s": float(np.median(hits)) if hits else None,
+                "alarm_onsets": sum(r["alarm_onsets"] for r in rows.values()),
                 "records": rows,
             }
             summary = {k: v for k, v in table[key].items() if k != "records"}

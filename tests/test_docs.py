@@ -61,3 +61,15 @@ def test_the_own_system_walk_through_runs_as_printed(tmp_path, monkeypatch):
     assert (round(q["detected_at"]), round(q["size"], 3)) == (538, 0.607)
     assert (round(level["detected_at"]), round(1e3 * level["size"], 1)) == (548, -7.9)
     assert said["thresholds"]["level 1"] == 0.005
+
+    # 6: isolation by hypotheses on the same file, with the figures the page prints
+    command = re.search(r"mirrorfdi (diagnose faulty.csv .* --isolation hypotheses)", page)
+    result = CliRunner().invoke(app, command.group(1).split())
+    assert result.exit_code == 0, cli_said(result)
+    said = json.loads((tmp_path / "out" / "hypotheses" / "diagnosis.json").read_text())
+    events = {e["channel"]: e for e in said["events"]}
+    assert len(events) == len(said["events"]) == 3
+    q, one, two = events["Q"], events["level 1"], events["level 2"]
+    assert (round(q["detected_at"]), q["cleared_at"], round(q["size"], 3)) == (587, None, 0.6)
+    assert (round(one["detected_at"]), round(one["cleared_at"])) == (511, 606)
+    assert (round(two["detected_at"]), round(two["cleared_at"])) == (548, 606)

@@ -111,3 +111,16 @@ def test_a_hypothesis_that_leaves_a_small_share_of_the_no_fault_residual_fits():
     isolated, best = minimal_diagnoses(fit, hyps, 2, 4.0, share=1e-3)
     assert isolated.tolist() == [[True, False], [False, False]]
     assert best.tolist() == [1, -1]
+
+
+def test_a_confirmed_isolation_holds_over_a_stretch_that_nothing_explains():
+    hyps = fault_hypotheses(2, 1)
+    # samples 0-3: {0} fits; 4-5: nothing fits; 6: {1} fits; 7: nothing fits
+    fit = np.full((3, 8), 50.0)
+    fit[1, :4] = fit[2, 6] = 1.0
+    held, best = minimal_diagnoses(fit, hyps, 2, 4.0, confirmed=3)
+    assert held[:, 0].tolist() == [True] * 6 + [False, False]
+    assert held[:, 1].tolist() == [False] * 6 + [True, False]  # one sample is not confirmed
+    assert best.tolist() == [1, 1, 1, 1, -1, -1, 2, -1]
+    fresh, _ = minimal_diagnoses(fit, hyps, 2, 4.0, confirmed=5)
+    assert not fresh[4:6].any()  # four samples do not confirm at five

@@ -163,10 +163,11 @@ def test_simulate_threetank_writes_the_telemetry_contract(tmp_path):
         assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.slow  # 100 s: 7 records of 1800 s; make demo runs the same reproduction
+@pytest.mark.slow  # 130 s: 13 records of 1800 s; make demo runs the same reproduction
 def test_the_reproduction_diagnoses_the_demo_through_the_case_file(tmp_path):
-    """`reproduce threetank` with MD alone: the isolability and one generic diagnosis of
-    the demo scenario, scored against its truth (the figures docs/threetank.md prints)."""
+    """`reproduce threetank` with MD alone: the isolability and the generic diagnosis of the
+    demo scenario by hypotheses (the case file's) and by thresholds (the reference), scored
+    against its truth (the figures docs/threetank.md prints)."""
     import json
 
     from typer.testing import CliRunner
@@ -180,21 +181,25 @@ def test_the_reproduction_diagnoses_the_demo_through_the_case_file(tmp_path):
     )
     assert result.exit_code == 0, cli_said(result)
     data = json.loads((out / "comparison.json").read_text())
-    (run,) = data["demo"]["runs"]
-    assert (run["windows"], run["detected"], run["wrongly_isolated"]) == (2, 2, ["pump 2"])
-    assert run["size_error"]["pump 1"] < 0.02 and round(run["max_delay_s"]) == 444
+    hypotheses, thresholds = data["demo"]["runs"]
+    assert (hypotheses["method"], thresholds["method"]) == ("md", "md:thresholds")
+    assert (hypotheses["detected"], hypotheses["wrongly_isolated"]) == (2, [])
+    assert hypotheses["false_alarms"] == 0 and round(hypotheses["max_delay_s"]) == 120
+    assert (thresholds["detected"], thresholds["wrongly_isolated"]) == (2, ["pump 2"])
+    assert round(thresholds["max_delay_s"]) == 444
     said = json.loads((out / "demo" / "md" / "diagnosis.json").read_text())
-    assert said["case"] == "three-tank benchmark" and "pump 1" in said["isolated"]
+    assert said["case"] == "three-tank benchmark"
+    assert said["isolated"] == ["pump 1", "level 3"]
     for name in ("report.md", "events.png", "isolability/angles.png", "demo/md/report.md"):
         assert (out / name).stat().st_size > 0, name
+    assert (out / "demo" / "md" / "hypotheses.png").stat().st_size > 0
 
 
 def test_the_demos_pump_and_sensor_faults_are_isolated_by_hypotheses(tmp_path):
     """`diagnose --system threetank` on the demo telemetry (pump 1 at 60 % from 600 s,
     level 3 +2 cm over [900, 1500] s, 0.5 mm noise): the case file isolates by fault
-    hypotheses, and finds both faults and no other channel. The delays are what
-    docs/threetank.md prints (measured 81 s for level 3 and 121 s for pump 1, with
-    this seed)."""
+    hypotheses, and finds both faults and no other channel (91 s after level 3's onset,
+    120 s after pump 1's, as docs/threetank.md prints)."""
     import json
 
     from typer.testing import CliRunner
@@ -218,6 +223,7 @@ def test_the_demos_pump_and_sensor_faults_are_isolated_by_hypotheses(tmp_path):
     assert said["isolated"] == ["pump 1", "level 3"], said["events"]
     per = said["metrics"]["channels"]
     assert per["pump 1"]["detected"] == 1 and per["level 3"]["detected"] == 1
+    assert [round(per[c]["delays_s"][0]) for c in ("pump 1", "level 3")] == [120, 91]
     assert sum(v["false_alarms"] for v in per.values()) == 0
     pump = [e["size"] for e in said["events"] if e["channel"] == "pump 1"]
     assert all(abs(s - 0.6) < 0.05 for s in pump)

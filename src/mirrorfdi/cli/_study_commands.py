@@ -265,11 +265,13 @@ def _reproduce_threetank(out: Path, methods: tuple[str, ...], draws: int) -> Non
         )
     with _steps_bar("three-tank", "diagnoses") as progress:
         data = threetank.reproduce(out, methods=methods, draws=draws, progress=progress)
+    from ..diagnosis import method_label
+
     found = {m: f"{b['detected']}/{b['windows']}" for m, b in data["demo"]["by_method"].items()}
     console.print(
         f"[green]wrote[/] {out}/report.md, comparison.json, events.png, isolability/, demo/"
         f"{', draws/' if draws else ''} ({data['wall_s']:.0f} s); demo faults detected: "
-        + ", ".join(f"{m.upper()} {v}" for m, v in found.items())
+        + ", ".join(f"{method_label(m)} {v}" for m, v in found.items())
     )
 
 

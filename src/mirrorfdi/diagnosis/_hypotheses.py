@@ -22,9 +22,9 @@ all but a thousandth of what no fault leaves (a large fault whose weights conver
 The diagnosis at $t$ follows consistency-based diagnosis (Reiter's minimal diagnoses):
 the hypotheses that fit with the fewest channels are the *minimal diagnoses*; a channel is
 isolated when it is in every one of them, so that two equally small explanations isolate
-only what they share, and no fit at all (the window still holds a fault's onset) isolates
-nothing. Each channel's alarm is that, held for the dwell; its size is the estimate of the
-best-fitting minimal diagnosis.
+only what they share; where nothing fits (the window still holds a fault's onset) only
+the channels isolated over the whole window before stay isolated. Each channel's alarm is
+that, held for the dwell; its size is the estimate of the best-fitting minimal diagnosis.
 """
 
 import itertools
@@ -120,17 +120,26 @@ def fit_statistic(
 
 
 def minimal_diagnoses(
-    fit: np.ndarray, hypotheses, n_channels: int, tau: float, share: float = 0.0
+    fit: np.ndarray,
+    hypotheses,
+    n_channels: int,
+    tau: float,
+    share: float = 0.0,
+    confirmed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     r"""From the fit statistics ``fit`` (H, N) of ``hypotheses`` (the empty one first) and
     the threshold ``tau``, a hypothesis fitting where $J_H \le \max(\tau, s J_\emptyset)$
     (``share`` $s$: what it leaves of the no-fault residual): which channels are isolated
     at each sample (N, c: those in every fitting hypothesis of the fewest channels) and
     the best-fitting of those hypotheses
-    (N,; 0 where the empty one fits, -1 where none does). Where none fits nothing is
-    isolated: holding the last isolation instead kept wrong channels for 100 to 550 s on
-    the three-tank's tuning records (in 6 of 7, against 1 without), since a hypothesis
-    that fits briefly at a fault's onset is then held until the window has passed it."""
+    (N,; 0 where the empty one fits, -1 where none does). Where none fits, the channels
+    isolated for ``confirmed`` samples in a row before stay isolated, and no other: a
+    fault's isolation does not lapse while another's onset is being explained. On the
+    three-tank's tuning records (benchmarks/threetank_hypotheses.py) holding channels
+    confirmed over one fit window cut the alarm onsets from 52 to 33 (14 faults) with the
+    same isolations and delays; holding every channel, confirmed or not, kept wrong ones
+    for 100 to 550 s in 6 of the 7 records (against 1 without), since a hypothesis that
+    fits briefly at a fault's onset was then held until the window had passed it."""
     fit = np.asarray(fit, dtype=float)
     sizes = np.array([len(h) for h in hypotheses])
     if sizes[0] != 0:
@@ -147,7 +156,23 @@ def minimal_diagnoses(
         isolated &= np.where(minimal[i][:, None], member[i][None, :], True)
     explained = fewest < none
     best = np.where(explained, np.where(minimal, fit, np.inf).argmin(axis=0), -1)
-    return isolated & (explained & (fewest > 0))[:, None], best
+    isolated &= (explained & (fewest > 0))[:, None]
+    return (_hold_confirmed(isolated, explained, confirmed) if confirmed else isolated), best
+
+
+def _hold_confirmed(isolated: np.ndarray, explained: np.ndarray, confirmed: int) -> np.ndarray:
+    """Over each stretch where no hypothesis fits, keep the channels that were isolated
+    for at least ``confirmed`` samples in a row up to its start."""
+    out = isolated.copy()
+    streak = np.zeros(isolated.shape[1], dtype=int)
+    held = np.zeros(isolated.shape[1], dtype=bool)
+    for k in range(len(explained)):
+        if explained[k]:
+            streak = np.where(isolated[k], streak + 1, 0)
+            held = streak >= confirmed
+        else:
+            out[k] = held
+    return out
 
 
 def sensor_speedup(est) -> float:
@@ -196,7 +221,8 @@ def isolate(est, t, y, u, tau: float, fallback: np.ndarray) -> dict:
     hypotheses = fault_hypotheses(c, d.max_faults)
     runs = observe_hypotheses(est, t, y, u, hypotheses, sensor_speedup=sensor_speedup(est))
     fit = fit_statistic(runs["t"], runs["r"], est.output_noise, d.fit_window_s)
-    isolated, best = minimal_diagnoses(fit, hypotheses, c, tau, d.fit_share)
+    confirmed = max(1, round(d.fit_window_s / float(runs["t"][1] - runs["t"][0])))
+    isolated, best = minimal_diagnoses(fit, hypotheses, c, tau, d.fit_share, confirmed)
     estimates = np.concatenate([runs["eta_hat"], runs["fs_hat"]], axis=2)  # (H, N, c)
     chosen = estimates[np.maximum(best, 0), np.arange(len(best))]
     estimate = np.where((best >= 0)[:, None], chosen, fallback)

@@ -20,6 +20,35 @@ def _estimator_sentence(method: str, est: dict, built: dict) -> str:
     )
 
 
+def _hypotheses_section(iso: dict, dec: dict) -> list[str]:
+    cal = iso["fit_threshold_calibration"]
+    shares = iso["samples_diagnosed_as"]
+    total = sum(shares.values())
+    return [
+        "## Isolation by fault hypotheses",
+        "",
+        f"Every set of at most {iso['max_faults']} faulty channels ({iso['hypotheses']} "
+        "hypotheses, the empty one included) had its own estimator, only its channels "
+        "adapting. A hypothesis fits while its whitened residual, averaged over the last "
+        f"{fmt(iso['fit_window_s'])} s, stays below {fmt(iso['fit_threshold'])} "
+        f"({fmt(dec['margin'])} x the largest of the fault-free records' peaks, "
+        f"{fmt(cal['fault_free_peak_max']['no fault'])}; never below the number of "
+        f"outputs) or below {fmt(iso['fit_share'])} of the no-fault hypothesis's. A channel "
+        "is isolated while it is in every fitting hypothesis of the fewest channels; where "
+        "none fits (a fault's onset still in the window) only the channels isolated over "
+        "the whole window before stay isolated. The thresholds above "
+        "are reported, but they do not decide here.",
+        "",
+        markdown_table(
+            ["diagnosis", "share of the samples"],
+            [[k, f"{100 * v / total:.1f} %"] for k, v in shares.items()],
+        ),
+        "",
+        "![hypotheses](hypotheses.png)",
+        "",
+    ]
+
+
 def diagnosis_report(result: dict) -> str:
     """The report: what was read, the estimator, the thresholds and where they came from,
     the events, and against a truth the detections and false alarms."""
@@ -76,6 +105,9 @@ def diagnosis_report(result: dict) -> str:
             "largest peak and the margin.",
             "",
         ]
+    iso = result.get("isolation", {"mode": "thresholds"})
+    if iso["mode"] == "hypotheses":
+        lines += _hypotheses_section(iso, dec)
     lines += ["## Events", ""]
     if result["events"]:
         lines += [

@@ -79,17 +79,17 @@ _TIMES = {
     "grace_s": 20.0,
 }
 #: Isolation by fault hypotheses (`mirrorfdi.diagnosis._hypotheses`): the residual's window
-#: in units of 1/lambda and the most channels a hypothesis holds. The window was chosen on 7
-#: three-tank records (the demo and the draws of seeds 100 to 105,
-#: benchmarks/threetank_hypotheses.py): 5, 10 and 20 / lambda isolated 14, 14 and 13 of the
-#: 14 faults with a wrong channel in 1, 1 and 3 records and median delays of 112, 143 and
-#: 224 s.
+#: in units of 1/lambda. Chosen on 7 three-tank records (the demo and the draws of seeds 100
+#: to 105, benchmarks/threetank_hypotheses.py): 5, 10 and 20 / lambda isolated 14, 14 and
+#: 13 of the 14 faults, with a wrong channel in 1, 1 and 6 records and median delays of
+#: 112, 148 and 222 s.
 FIT_WINDOW = 5.0
 #: A hypothesis also fits where it leaves at most this share of the no-fault hypothesis's
 #: residual: a large fault whose weights converge slowly (an input that varies little
 #: about its mean) leaves a residual above the fault-free one under the right hypothesis,
-#: yet a tiny share of what no fault leaves. On the same records the shares 0, 1e-3, 3e-3
-#: and 1e-2 isolated 14 of 14 faults each, with a wrong channel in 1, 1, 1 and 2 records.
+#: yet a tiny share of what no fault leaves. On the same records (window 5 / lambda, no
+#: hold) the shares 0, 1e-3, 3e-3 and 1e-2 isolated 14 of 14 faults each, with a wrong
+#: channel in 1, 1, 1 and 2 records.
 FIT_SHARE = 1e-3
 ISOLATIONS = ("thresholds", "hypotheses")
 _DECISION_KEYS = set(_TIMES) | {
