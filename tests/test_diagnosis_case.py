@@ -392,3 +392,9 @@ def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path
     assert all(abs(e["size"] - 0.5) < 0.1 for e in said["events"])
     result = runner.invoke(app, [*args, "--trained", str(trained), "--method", "ekf"])
     assert result.exit_code != 0 and "adaptive observers (md, gd)" in cli_said(result)
+    seen = tmp_path / "observed"
+    observe = ["observe", "--case", str(case), "--telemetry", str(file), "--out", str(seen)]
+    result = runner.invoke(app, [*observe, "--trained", str(trained)])
+    assert result.exit_code == 0, cli_said(result)
+    built = json.loads((seen / "observe.json").read_text())["estimator"]
+    assert built["features"].startswith("learned")

@@ -29,6 +29,12 @@ def test_a_hypothesis_size_that_is_not_a_count_is_refused(k):
         fault_hypotheses(4, k)
 
 
+def test_too_many_hypotheses_are_refused_naming_the_setting():
+    assert len(fault_hypotheses(22, 1)) == 23
+    with pytest.raises(ValueError, match=r"make 299 hypotheses.*lower \[decisions\] max_faults"):
+        fault_hypotheses(12, 3)  # 1 + 12 + 66 + 220 = 299
+
+
 def _fit_by_loop(t, r, sigma, window):
     """The trailing-window mean of sum_i (r_i / sigma_i)^2, sample by sample."""
     step = t[1] - t[0]

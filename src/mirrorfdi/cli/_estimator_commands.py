@@ -109,7 +109,9 @@ def observe(
     law: Law = typer.Option(Law.md, help="Adaptation: mirror descent (md) or gradient (gd)."),
     features: Features = typer.Option(Features.learned, help="Fault-estimator features."),
     trained: Path | None = typer.Option(
-        None, help="Learned features: a folder written by `mirrorfdi train` (default: shipped)."
+        None,
+        help="Learned features: a folder written by `mirrorfdi train` (default: the shipped "
+        "ones for the spacecraft; a case's fixed features, or its [estimator] trained).",
     ),
     noise: float = typer.Option(
         0.0, min=0.0, help="White measurement-noise std on attitude (rad) and rates (rad/s)."
@@ -162,7 +164,7 @@ def observe(
                 "--telemetry FILE: a case's estimator runs offline on a recorded file "
                 "(simulate one with mirrorfdi simulate)."
             )
-        _observe_case(system, case, method, telemetry, out)
+        _observe_case(system, case, method, telemetry, trained, out)
         return
     study = casestudies.get(system.value)
     model = study.Spacecraft()
@@ -305,7 +307,7 @@ def observe(
             )
 
 
-def _observe_case(system, case, method, telemetry, out) -> None:
+def _observe_case(system, case, method, telemetry, trained, out) -> None:
     """`observe` with a case file's estimator (docs/own-system.md) on a recorded file."""
     import json
 
@@ -323,6 +325,10 @@ def _observe_case(system, case, method, telemetry, out) -> None:
     path = casestudies.get(system.value).CASE_FILE if case is None else case
     loaded = load_case(path)
     settings = estimator_settings(loaded, method)
+    if trained is not None:
+        import dataclasses
+
+        settings = dataclasses.replace(settings, trained=trained)
     tel = read_case_telemetry(loaded, telemetry)
     out.mkdir(parents=True, exist_ok=True)
     with console.status("Designing the observer along a nominal run"):

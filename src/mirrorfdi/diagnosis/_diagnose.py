@@ -312,6 +312,10 @@ def diagnose(
             "arm_after_s): a diagnosis needs a longer file."
         )
     _check_segment(cal, decisions)  # before the seconds of design and calibration
+    if decisions.isolation == "hypotheses":
+        from ._hypotheses import fault_hypotheses
+
+        fault_hypotheses(len(channels(case.model)[0]), decisions.max_faults)  # refuses too many
     say("designing the observer along a nominal run")
     est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
     model = case.model

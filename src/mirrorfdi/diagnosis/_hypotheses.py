@@ -28,6 +28,7 @@ that, held for the dwell; its size is the estimate of the best-fitting minimal d
 """
 
 import itertools
+import math
 
 import equinox as eqx
 import jax
@@ -36,6 +37,8 @@ import numpy as np
 
 from .._core.errors import ShapeError
 
+#: More hypotheses than this are refused before any work: each is a whole estimator run.
+MAX_HYPOTHESES = 256
 #: A filter's process noise and prior on a channel outside the hypothesis, as a share of
 #: its own: zero would leave the UKF's sigma points a singular covariance to factor.
 FROZEN_SHARE = 1e-12
@@ -47,6 +50,13 @@ def fault_hypotheses(n_channels: int, max_faults: int) -> tuple[tuple[int, ...],
     if isinstance(max_faults, bool) or not isinstance(max_faults, int) or max_faults < 1:
         raise ValueError(f"max_faults must be a whole number >= 1, got {max_faults!r}.")
     k = min(max_faults, n_channels)
+    count = sum(math.comb(n_channels, size) for size in range(k + 1))
+    if count > MAX_HYPOTHESES:
+        raise ValueError(
+            f"at most {max_faults} faulty channels of {n_channels} make {count} hypotheses, "
+            f"each a whole estimator run; lower [decisions] max_faults (at most "
+            f"{MAX_HYPOTHESES} hypotheses)."
+        )
     return tuple(
         h for size in range(k + 1) for h in itertools.combinations(range(n_channels), size)
     )
