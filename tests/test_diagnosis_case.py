@@ -398,3 +398,18 @@ def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path
     assert result.exit_code == 0, cli_said(result)
     built = json.loads((seen / "observe.json").read_text())["estimator"]
     assert built["features"].startswith("learned")
+
+
+def test_a_calibration_run_is_simulated_once_per_case_and_process(tmp_path):
+    from mirrorfdi.diagnosis import simulated_record
+
+    path = _case(tmp_path)
+    case = load_case(path)
+    first = simulated_record(case, 101, 10, 3, 0.0)
+    assert simulated_record(case, 101, 10, 3, 0.0) is first  # the same arrays, not a rerun
+    again = simulated_record(load_case(path), 101, 10, 3, 0.0)  # a case loaded anew
+    assert again is not first
+    for a, b in zip(first, again):  # deterministic in its seed
+        np.testing.assert_array_equal(a, b)
+    other = simulated_record(case, 101, 10, 4, 0.0)
+    assert not np.array_equal(other[1], first[1])

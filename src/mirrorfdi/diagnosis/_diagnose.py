@@ -76,9 +76,26 @@ def perturbed(model, tolerance: float, rng: np.random.Generator):
     return eqx.combine(jax.tree.unflatten(tree, spread), static)
 
 
+#: Fault-free runs already simulated in this process, by case (the object itself, so that
+#: a case file loaded again simulates again) and run: methods compared on one record share
+#: their calibration runs (`compare_methods`).
+_SIMULATED: dict = {}
+
+
 def simulated_record(case: Case, n_samples: int, every: int, seed: int, tolerance: float):
     """One fault-free closed-loop run of the case (noise ``[noise]``, plant parameters
-    spread by ``tolerance``), sampled every ``every`` steps: (t, y, u)."""
+    spread by ``tolerance``), sampled every ``every`` steps: (t, y, u). A run asked for
+    again in the same process is the same arrays (it is deterministic in its seed)."""
+    key = (id(case), n_samples, every, seed, tolerance)
+    cached = _SIMULATED.get(key)
+    if cached is not None and cached[0] is case:
+        return cached[1]
+    record = _simulate_record(case, n_samples, every, seed, tolerance)
+    _SIMULATED[key] = (case, record)
+    return record
+
+
+def _simulate_record(case: Case, n_samples: int, every: int, seed: int, tolerance: float):
     import jax
     import jax.numpy as jnp
 
