@@ -365,18 +365,20 @@ def test_hypotheses_isolate_the_one_fault_of_a_model_of_its_own(tmp_path, eta, b
 
 
 def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path):
-    """`train --case` on the two tanks (a few short runs, a few hundred steps), then
-    `diagnose --case --trained`: the learned features find the pump's loss, and only it."""
+    """`train --case` on the two tanks (what `--quick` runs: 24, 8 and 8 runs of 120 s,
+    400 steps), then `diagnose --case --trained`: the learned features find the pump's
+    loss, and only it (with 8 training runs and 200 steps sensor 2 was raised too, at
+    117 s)."""
     case = _case(tmp_path)
     case.write_text(
         case.read_text()
-        + "\n[training]\nruns = 8\nvalidation_runs = 4\ntest_runs = 4\nmax_steps = 200\n"
+        + "\n[training]\nruns = 24\nvalidation_runs = 8\ntest_runs = 8\nmax_steps = 400\n"
     )
     trained = tmp_path / "trained"
     result = runner.invoke(app, ["train", "--case", str(case), "--out", str(trained)])
     assert result.exit_code == 0, cli_said(result)
     meta = json.loads((trained / "metadata.json").read_text())
-    assert meta["case"] == "two tanks" and meta["dataset"]["n_train"] == 8
+    assert meta["case"] == "two tanks" and meta["dataset"]["n_train"] == 24
     # the spacecraft's times in units of its 0.2 s time constant, here 1 s: windows of 25 s
     assert meta["dataset"]["distribution"]["min_duration"] == pytest.approx(25.0)
     assert meta["training"]["fa"]["passthrough"] == [2]  # the pump's input, after x (2)

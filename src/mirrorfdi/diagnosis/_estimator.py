@@ -238,16 +238,24 @@ def _features(case: Case, trained, input_scale, sensor_scale, xs, us):
             (phi_a2, sensor_scale**2),
         )
     from ..learning import load_estimators
+    from ..observers import Rescaled
 
     est_a, est_s, meta = load_estimators(trained, model)
-    priors = (est_a.w, est_s.w) if meta.get("prior") else (None, None)
+    # the networks' features are dimensionless; times the channels' scale, a fault of that
+    # scale has a weight of order one, as with the fixed features, so that the elastic net
+    # (alpha, eps) means the same: unscaled, the three-tank's weights were 1e-5, below
+    # sqrt(eps), where the map's curvature alpha / sqrt(eps) slowed MD a hundredfold
+    s_a, s_s = float(np.median(input_scale)), float(np.median(sensor_scale))
+    phi_a = Rescaled(est_a.features, np.full(est_a.features.n_features, s_a))
+    phi_s = Rescaled(est_s.features, np.full(est_s.features.n_features, s_s))
+    priors = (est_a.w / s_a, est_s.w / s_s) if meta.get("prior") else (None, None)
     norms = []
-    for phi in (est_a.features, est_s.features):
+    for phi in (phi_a, phi_s):
         values = jax.vmap(phi)(jnp.asarray(xs), jnp.asarray(us))
         norms.append(float(np.mean(np.sum(np.square(np.asarray(values)), axis=1))))
     return (
-        est_a.features,
-        est_s.features,
+        phi_a,
+        phi_s,
         None,
         None,
         priors,
