@@ -152,7 +152,7 @@ def train_case(
     total[, loss])`` as `mirrorfdi train` takes it (stages ``data``, ``fa``, ``fs``)."""
     import jax.numpy as jnp
 
-    from ..learning import load_or_generate, save_estimators, train_estimator
+    from ..learning import load_or_generate, save_estimators, train_estimators
 
     out = Path(out)
     spec, configs, (input_scale, sensor_scale) = training_setup(case, quick=quick)
@@ -167,30 +167,16 @@ def train_case(
         spec,
         progress=None if report is None else report("data"),
     )
-    results = {
-        target: train_estimator(
-            data,
-            target,
-            configs[target],
-            progress=None if report is None else (lambda s, n, v, t=target: progress(t, s, n, v)),
-        )
-        for target in ("fa", "fs")
-    }
-    mode = configs["fa"].mode
+    results, trained = train_estimators(data, configs, progress=progress)
     info = {
         "case": case.name,
         "case_file": str(case.path),
-        "mode": mode,
-        "prior": mode == "regression",
         "data_seed": spec.seed,
         "dataset": spec.to_json(),
-        "training": {t: dataclasses.asdict(c) for t, c in configs.items()},
         "input_scale": [float(v) for v in input_scale],
         "sensor_scale": [float(v) for v in sensor_scale],
         "quick": quick,
-        "validation_loss": {t: r.best_validation_loss for t, r in results.items()},
-        "best_step": {t: r.best_step for t, r in results.items()},
-        "training_wall_s": {t: r.wall_s for t, r in results.items()},
+        **trained,
     }
     save_estimators(out, case.model, results["fa"].estimator, results["fs"].estimator, info)
     return json.loads((out / "metadata.json").read_text())

@@ -16,3 +16,4 @@ from ._training import MODES as MODES
 from ._training import TrainConfig as TrainConfig
 from ._training import TrainResult as TrainResult
 from ._training import train_estimator as train_estimator
+from ._training import train_estimators as train_estimators

@@ -234,3 +234,30 @@ def train_estimator(
         best_validation_loss=v_best,
         wall_s=time.perf_counter() - start_time,
     )
+
+
+def train_estimators(
+    data: Dataset, configs: dict[str, TrainConfig], *, progress=None
+) -> tuple[dict[str, TrainResult], dict]:
+    """Both estimators, ``"fa"`` and ``"fs"``, each with its config, on ``data``; and the
+    metadata every training writes (mode, prior, configs, losses, best steps, wall times).
+    ``progress(target, step, max_steps, validation_loss)`` is called at each evaluation."""
+    results = {
+        target: train_estimator(
+            data,
+            target,
+            configs[target],
+            progress=None if progress is None else (lambda s, n, v, t=target: progress(t, s, n, v)),
+        )
+        for target in ("fa", "fs")
+    }
+    mode = configs["fa"].mode
+    info = {
+        "mode": mode,
+        "prior": mode == "regression",
+        "training": {t: dataclasses.asdict(c) for t, c in configs.items()},
+        "validation_loss": {t: r.best_validation_loss for t, r in results.items()},
+        "best_step": {t: r.best_step for t, r in results.items()},
+        "training_wall_s": {t: r.wall_s for t, r in results.items()},
+    }
+    return results, info

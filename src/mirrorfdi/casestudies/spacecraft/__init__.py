@@ -547,7 +547,7 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
     """Generate (or reuse) the data set in ``out/data.npz``, train both estimators, write
     them to ``out`` with their metadata, and return that metadata. ``progress(stage, done,
     total)`` reports data generation (``"data"``) and training (``"fa"``, ``"fs"``)."""
-    from ...learning import load_or_generate, save_estimators, train_estimator
+    from ...learning import load_or_generate, save_estimators, train_estimators
 
     out = Path(out)
     spec, configs = training_setup(quick)
@@ -565,27 +565,8 @@ def train(out: Path, *, quick: bool = False, mode: str | None = None, progress=N
         setup=random_reference_run,
         progress=None if report is None else report("data"),
     )
-    results = {
-        target: train_estimator(
-            data,
-            target,
-            configs[target],
-            progress=None if report is None else (lambda s, n, v, t=target: progress(t, s, n, v)),
-        )
-        for target in ("fa", "fs")
-    }
-    mode = configs["fa"].mode
-    info = {
-        "mode": mode,
-        "prior": mode == "regression",
-        "data_seed": spec.seed,
-        "dataset": spec.to_json(),
-        "training": {t: dataclasses.asdict(c) for t, c in configs.items()},
-        "quick": quick,
-        "validation_loss": {t: r.best_validation_loss for t, r in results.items()},
-        "best_step": {t: r.best_step for t, r in results.items()},
-        "training_wall_s": {t: r.wall_s for t, r in results.items()},
-    }
+    results, trained = train_estimators(data, configs, progress=progress)
+    info = {"data_seed": spec.seed, "dataset": spec.to_json(), "quick": quick, **trained}
     save_estimators(out, system, results["fa"].estimator, results["fs"].estimator, info)
     return json.loads((out / "metadata.json").read_text())
 
