@@ -365,14 +365,15 @@ def test_hypotheses_isolate_the_one_fault_of_a_model_of_its_own(tmp_path, eta, b
 
 
 def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path):
-    """`train --case` on the two tanks (what `--quick` runs: 24, 8 and 8 runs of 120 s,
-    400 steps), then `diagnose --case --trained`: the learned features find the pump's
+    """`train --case` on the two tanks (24, 8 and 8 runs of 60 s, 400 steps: `--quick`'s
+    counts), then `diagnose --case --trained`: the learned features find the pump's
     loss, and only it (with 8 training runs and 200 steps sensor 2 was raised too, at
     117 s)."""
     case = _case(tmp_path)
     case.write_text(
         case.read_text()
         + "\n[training]\nruns = 24\nvalidation_runs = 8\ntest_runs = 8\nmax_steps = 400\n"
+        + "horizon_s = 60.0\n"
     )
     trained = tmp_path / "trained"
     result = runner.invoke(app, ["train", "--case", str(case), "--out", str(trained)])
