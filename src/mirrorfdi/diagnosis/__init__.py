@@ -10,6 +10,7 @@ from ._case import nominal_run as nominal_run
 from ._compare import alarms_from_events as alarms_from_events
 from ._compare import compare_methods as compare_methods
 from ._compare import comparison_table as comparison_table
+from ._compare import method_folder as method_folder
 from ._compare import method_label as method_label
 from ._compare import runs_table as runs_table
 from ._compare import score as score

@@ -62,6 +62,12 @@ def method_label(method: str) -> str:
     return name.upper() + (f" ({isolation})" if isolation else "")
 
 
+def method_folder(method: str) -> str:
+    """The folder `compare_methods` writes ``method``'s diagnosis into: ``md``, or
+    ``md-thresholds`` for ``md:thresholds``."""
+    return method.replace(":", "-")
+
+
 def compare_methods(
     case: Case,
     records: Sequence[tuple[str, Path, Path]],
@@ -73,8 +79,8 @@ def compare_methods(
     """Diagnose every ``(label, telemetry, truth.npz)`` record with every method into
     ``out/label/method``; a method is an estimator (md, gd, ekf, ukf) with the case's
     isolation, or ``estimator:isolation`` (``md:thresholds``) with the one it names (its
-    folder then ``md-thresholds``). Returns ``{"runs": [...], "by_method": {...}}`` and
-    writes it as comparison.json."""
+    folder then ``md-thresholds``, `method_folder`). Returns ``{"runs": [...],
+    "by_method": {...}}`` and writes it as comparison.json."""
     runs = []
     total = len(records) * len(methods)
     for i, (label, telemetry, truth_path) in enumerate(records):
@@ -87,7 +93,7 @@ def compare_methods(
             result = diagnose(
                 case,
                 telemetry,
-                out / label / method.replace(":", "-"),
+                out / label / method_folder(method),
                 method=estimator,
                 isolation=isolation or None,
                 truth=truth_path,

@@ -1,6 +1,6 @@
 """report.md of the three-tank reproduction."""
 
-from ...diagnosis import comparison_table, method_label, runs_table
+from ...diagnosis import comparison_table, method_folder, method_label, runs_table
 
 
 def reproduction_report(data: dict, geometry: dict, methods) -> str:
@@ -31,7 +31,7 @@ def reproduction_report(data: dict, geometry: dict, methods) -> str:
         "",
     ]
     lines += [
-        f"![{method_label(m)}](demo/{m.replace(':', '-')}/{figure}.png)\n"
+        f"![{method_label(m)}](demo/{method_folder(m)}/{figure}.png)\n"
         for m in methods
         for figure in ("estimates", "hypotheses")
         if figure == "estimates" or ":" not in m

@@ -63,7 +63,13 @@ def reproduce(
     """Write the reproduction into ``out``: isolability/, demo/ (telemetry, truth and one
     diagnosis per method), draws/ when ``draws`` > 0, comparison.json, events.png and
     report.md. Returns the comparison. With MD among ``methods``, `REFERENCE` runs too."""
-    from ...diagnosis import alarms_from_events, compare_methods, load_case, method_label
+    from ...diagnosis import (
+        alarms_from_events,
+        compare_methods,
+        load_case,
+        method_folder,
+        method_label,
+    )
     from ...plots import event_timeline_plot
     from . import CASE_FILE, random_scenario, scenario
 
@@ -92,9 +98,7 @@ def reproduce(
     alarms = {
         method_label(m): alarms_from_events(
             t,
-            json.loads((out / "demo" / m.replace(":", "-") / "diagnosis.json").read_text())[
-                "events"
-            ],
+            json.loads((out / "demo" / method_folder(m) / "diagnosis.json").read_text())["events"],
             names,
         )
         for m in methods
