@@ -1,7 +1,10 @@
 """Diagnosis for any model: the case file that describes a user's system (`load_case`),
 the estimator built from it without training (`build_estimator`), and the diagnosis of a
 recorded file (`diagnose`: estimates, calibrated thresholds, events, report), and methods
-side by side on records with a known truth (`compare_methods`)."""
+side by side on records with a known truth (`compare_methods`). The stages every diagnosis
+shares (`fault_free_peaks`, `thresholds_of`, `decide`, `write_diagnosis`) serve the case
+studies that read their telemetry their own way, and `run_plan` runs a case study's
+reproduction plan."""
 
 from ._case import Case as Case
 from ._case import CaseError as CaseError
@@ -26,11 +29,19 @@ from ._estimator import CaseEstimator as CaseEstimator
 from ._estimator import adaptation_gains as adaptation_gains
 from ._estimator import build_estimator as build_estimator
 from ._estimator import channel_scales as channel_scales
+from ._runs import load_runs as load_runs
+from ._runs import run_plan as run_plan
 from ._settings import CalibrationSettings as CalibrationSettings
 from ._settings import DecisionSettings as DecisionSettings
 from ._settings import EstimatorSettings as EstimatorSettings
 from ._settings import calibration_settings as calibration_settings
 from ._settings import decision_settings as decision_settings
 from ._settings import estimator_settings as estimator_settings
+from ._stages import decide as decide
+from ._stages import fault_activity as fault_activity
+from ._stages import fault_free_peaks as fault_free_peaks
+from ._stages import peaks_of as peaks_of
+from ._stages import thresholds_of as thresholds_of
+from ._stages import write_diagnosis as write_diagnosis
 from ._training import train_case as train_case
 from ._training import training_setup as training_setup

@@ -12,7 +12,6 @@ fault-free files, simulated runs of the case's closed loop.
 """
 
 import dataclasses
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from ._settings import (
     decision_settings,
     estimator_settings,
 )
+from ._stages import decide, fault_activity, fault_free_peaks, thresholds_of, write_diagnosis
 
 #: What estimates.npz holds.
 SAVED_ESTIMATES = ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
@@ -142,8 +142,6 @@ def calibrate(
     for a record like ``tel``, a sentence saying what they came from, and with isolation by
     hypotheses the fit threshold $\\tau$ (a one-channel `Calibration` of the fault-free
     peaks of $J_\\emptyset$, never below the number of outputs; else None)."""
-    from ..decisions import dwell_peaks, thresholds_from_peaks
-
     case, d = est.case, est.decisions
     step = tel.sample_step
     records = []
@@ -178,44 +176,28 @@ def calibrate(
         spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
         runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
         what = f"{runs} of the case's closed loop{spread}"
-    peaks, fit_peaks = [], []
-    for i, (t, y, u) in enumerate(records):
-        say(f"calibrating: observing fault-free record {i + 1} of {len(records)}")
-        r = est.observe(t, y, u)
-        peaks.append(dwell_peaks(t, statistics(r), dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s))
-        if d.isolation == "hypotheses":
-            fit_peaks.append(_fault_free_fit_peak(est, t, y, u))
-    calibration = thresholds_from_peaks(
-        np.asarray(peaks),
-        false_alarm_rate=d.false_alarm_rate_per_run,
-        margin=d.margin,
-        floor=d.floor(case.model.n_actuator_faults, est.sensor_scale),
-        dwell=d.dwell_s,
-        arm_after=d.arm_after_s,
-    )
-    fit = None
-    if fit_peaks:
-        fit = thresholds_from_peaks(
-            np.asarray(fit_peaks)[:, None],
-            false_alarm_rate=d.false_alarm_rate_per_run,
-            margin=d.margin,
-            floor=float(case.model.n_outputs),
-            dwell=d.dwell_s,
-            arm_after=d.arm_after_s,
-        )
+    hypotheses = d.isolation == "hypotheses"
+
+    def of_record(record, r):
+        stats = {"channels": statistics(r)}
+        if hypotheses:
+            stats["fit"] = _fault_free_fit(est, *record).T
+        return stats
+
+    peaks = fault_free_peaks(records, est.observe, of_record, d, say, len(records))
+    floor = d.floor(case.model.n_actuator_faults, est.sensor_scale)
+    calibration = thresholds_of(peaks["channels"], d, floor)
+    fit = thresholds_of(peaks["fit"], d, float(case.model.n_outputs)) if hypotheses else None
     return calibration, what, fit
 
 
-def _fault_free_fit_peak(est: CaseEstimator, t, y, u) -> float:
-    """The dwell-held peak of $J_\\emptyset$ (`mirrorfdi.diagnosis._hypotheses`) on one
-    fault-free record: its estimator with no channel free."""
-    from ..decisions import dwell_peaks
+def _fault_free_fit(est: CaseEstimator, t, y, u) -> np.ndarray:
+    """$J_\\emptyset$ (`mirrorfdi.diagnosis._hypotheses`) on one fault-free record, (1, N):
+    its estimator with no channel free."""
     from ._hypotheses import fit_statistic, observe_hypotheses
 
-    d = est.decisions
     r = observe_hypotheses(est, t, y, u, ((),))["r"]
-    fit = fit_statistic(t, r, est.output_noise, d.fit_window_s)
-    return float(dwell_peaks(t, fit.T, dwell=d.dwell_s, arm_after=t[0] + d.arm_after_s)[0])
+    return fit_statistic(t, r, est.output_noise, est.decisions.fit_window_s)
 
 
 def load_truth(path: Path, t: np.ndarray, *, states: bool = False) -> dict:
@@ -310,7 +292,6 @@ def diagnose(
     ``calibration`` replaces the
     case file's ``[calibration]``; ``truth`` is a truth.npz on the file's samples to score
     against."""
-    from ..decisions import detect
     from ..metrics import detection_metrics
     from ..plots import event_timeline_plot
 
@@ -352,18 +333,7 @@ def diagnose(
         )
         statistic, threshold = hypotheses["isolated"].astype(float), np.full(n, 0.5)
         estimate = hypotheses["estimate"]
-    det = detect(
-        r["t"],
-        statistic,
-        threshold,
-        dwell=decisions.dwell_s,
-        clear_after=decisions.clear_after_s,
-        arm_after=float(r["t"][0]) + decisions.arm_after_s,
-        channels=names,
-        kinds=kinds,
-        estimate=estimate,
-    )
-    out.mkdir(parents=True, exist_ok=True)
+    det = decide(r["t"], statistic, threshold, decisions, names, kinds, estimate)
     saved = {k: r[k] for k in SAVED_ESTIMATES}
     if hypotheses is not None:
         saved |= {
@@ -371,13 +341,10 @@ def diagnose(
             "hypothesis_best": hypotheses["best"],
             "hypothesis_names": np.asarray(_hypothesis_names(hypotheses["hypotheses"], names)),
         }
-    np.savez_compressed(out / "estimates.npz", **saved)
     true = tel.truth if truth is None else load_truth(truth, tel.t)
-    metrics, active = None, np.zeros_like(det.alarm)
+    active = fault_activity(true, det.alarm.shape)
+    metrics = None
     if true is not None:
-        active = np.concatenate(
-            [(true["eta"] != 1.0) | (true["fa"] != 0.0), true["fs"] != 0.0], axis=1
-        )
         metrics = detection_metrics(
             r["t"],
             alarm=det.alarm,
@@ -405,29 +372,23 @@ def diagnose(
         "metrics": metrics,
         "isolation": _isolation_json(decisions, hypotheses, fit_calibration, names),
     }
-    estimates_figure(
-        case, r, true, f"diagnosis of {Path(path).name} ({est.method.upper()})"
-    ).savefig(out / "estimates.png", dpi=100)
+    label = f"{Path(path).name} ({est.method.upper()})"
+    figures = {"estimates.png": estimates_figure(case, r, true, f"diagnosis of {label}")}
     if hypotheses is not None:
         from ..plots import hypothesis_fit_plot
 
-        hypothesis_fit_plot(
+        figures["hypotheses.png"] = hypothesis_fit_plot(
             r["t"],
             hypotheses["fit"],
             _hypothesis_names(hypotheses["hypotheses"], names),
             float(fit_calibration.threshold[0]),
             best=hypotheses["best"],
-            title=f"hypotheses: {Path(path).name} ({est.method.upper()})",
-        ).savefig(out / "hypotheses.png", dpi=100)
-    event_timeline_plot(
-        r["t"],
-        {est.method.upper(): det.alarm},
-        active,
-        names,
-        title=f"alarms: {Path(path).name}",
-    ).savefig(out / "events.png", dpi=100)
-    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
+            title=f"hypotheses: {label}",
+        )
+    figures["events.png"] = event_timeline_plot(
+        r["t"], {est.method.upper(): det.alarm}, active, names, title=f"alarms: {Path(path).name}"
+    )
     from ._report import diagnosis_report
 
-    (out / "report.md").write_text(diagnosis_report(result))
+    write_diagnosis(out, result, saved, figures, diagnosis_report(result))
     return result

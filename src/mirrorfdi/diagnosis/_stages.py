@@ -1,0 +1,132 @@
+r"""The stages of every diagnosis, however its file is read and its estimator built.
+
+1. `fault_free_peaks`: each calibration record observed, and the dwell-held peak of each
+   statistic once the alarms are armed (`peaks_of`, `mirrorfdi.decisions.dwell_peaks`);
+2. `thresholds_of`: the margin times the $(1 - \alpha)$ quantile of those peaks, never below
+   the channels' floors (`mirrorfdi.decisions.thresholds_from_peaks`);
+3. `decide`: alarms and events by threshold and dwell (`mirrorfdi.decisions.detect`);
+4. `fault_activity` and `write_diagnosis`: the truth's active channels, when there is a
+   truth to score against, and the files a diagnosis leaves behind.
+
+`diagnose` composes them for a case file; a case study that reads its telemetry its own way
+(the spacecraft's wheel tachometers, its calibration runs matched to the file) composes the
+same stages with the same `DecisionSettings`, so that both decide alike.
+"""
+
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ._settings import DecisionSettings
+
+
+def peaks_of(t: np.ndarray, statistic: np.ndarray, decisions: DecisionSettings) -> np.ndarray:
+    """The largest value each channel of ``statistic`` (N, c) holds for
+    ``decisions.dwell_s``, from ``decisions.arm_after_s`` after the first sample on: (c,),
+    the least threshold this record would not have crossed."""
+    from ..decisions import dwell_peaks
+
+    arm = float(t[0]) + decisions.arm_after_s
+    return dwell_peaks(t, statistic, dwell=decisions.dwell_s, arm_after=arm)
+
+
+def fault_free_peaks(
+    records: Iterable[tuple],
+    observe: Callable[..., dict],
+    statistics: Callable[[tuple, dict], Mapping[str, np.ndarray]],
+    decisions: DecisionSettings,
+    say: Callable[[str], None] = lambda _msg: None,
+    count: int | None = None,
+) -> dict[str, np.ndarray]:
+    """The fault-free peaks of each statistic: for every record ``(t, y, u, ...)``, its
+    estimates ``r = observe(*record)`` and ``statistics(record, r)`` (a name for each
+    statistic, (N, c) on the record's samples), each reduced to its largest value held for
+    ``decisions.dwell_s`` once armed (``decisions.arm_after_s`` after the record's first
+    sample). Returns each name's peaks, (records, c). ``count``: how many records there
+    are, for the progress messages."""
+    peaks: dict[str, list] = {}
+    for i, record in enumerate(records):
+        of = f" of {count}" if count is not None else ""
+        say(f"calibrating: observing fault-free record {i + 1}{of}")
+        r = observe(*record)
+        for name, stat in statistics(record, r).items():
+            peaks.setdefault(name, []).append(peaks_of(record[0], stat, decisions))
+    if not peaks:
+        raise ValueError("no fault-free record to calibrate the thresholds on.")
+    return {name: np.asarray(p, dtype=float) for name, p in peaks.items()}
+
+
+def thresholds_of(peaks: np.ndarray, decisions: DecisionSettings, floor: np.ndarray | float):
+    """The `mirrorfdi.decisions.Calibration` of fault-free ``peaks`` (records, c): margin
+    times the quantile of the target false-alarm rate per run, at least ``floor``."""
+    from ..decisions import thresholds_from_peaks
+
+    return thresholds_from_peaks(
+        peaks,
+        false_alarm_rate=decisions.false_alarm_rate_per_run,
+        margin=decisions.margin,
+        floor=floor,
+        dwell=decisions.dwell_s,
+        arm_after=decisions.arm_after_s,
+    )
+
+
+def decide(
+    t: np.ndarray,
+    statistic: np.ndarray,
+    threshold: np.ndarray,
+    decisions: DecisionSettings,
+    names: Sequence[str],
+    kinds: Sequence[str],
+    estimate: np.ndarray | None = None,
+):
+    """Alarms and events (`mirrorfdi.decisions.Detection`) of ``statistic`` (N, c) against
+    ``threshold`` (c,), armed ``decisions.arm_after_s`` after the first sample; an
+    event's size from ``estimate`` (N, c; default the statistic)."""
+    from ..decisions import detect
+
+    return detect(
+        t,
+        statistic,
+        threshold,
+        dwell=decisions.dwell_s,
+        clear_after=decisions.clear_after_s,
+        arm_after=float(t[0]) + decisions.arm_after_s,
+        channels=tuple(names),
+        kinds=tuple(kinds),
+        estimate=estimate,
+    )
+
+
+def fault_activity(truth: Mapping[str, np.ndarray] | None, shape: tuple[int, int]) -> np.ndarray:
+    """Where a fault acts in ``truth`` (eta, fa, fs on the samples): (N, actuators + sensors),
+    an actuator channel while its effectiveness is not 1 or its additive fault not 0; all
+    False of ``shape`` without a truth."""
+    if truth is None:
+        return np.zeros(shape, dtype=bool)
+    return np.concatenate(
+        [(truth["eta"] != 1.0) | (truth["fa"] != 0.0), truth["fs"] != 0.0], axis=1
+    )
+
+
+def write_diagnosis(
+    out: Path,
+    result: dict,
+    arrays: Mapping[str, np.ndarray],
+    figures: Mapping[str, object],
+    report: str,
+) -> None:
+    """Write a diagnosis into ``out``: estimates.npz (``arrays``), each figure (a
+    matplotlib figure by its file name, closed once saved), diagnosis.json (``result``) and
+    report.md (``report``)."""
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "estimates.npz", **arrays)
+    for name, fig in figures.items():
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "report.md").write_text(report)
