@@ -235,9 +235,8 @@ def test_the_tachometers_give_the_torque_each_wheel_delivered():
     # differences of speeds of ~30 rad/s: rounding ~1e-14 rad/s, times J_w / 0.01 s
     np.testing.assert_allclose(torque[:-1], applied[:-1], rtol=0, atol=1e-12)
     assert np.abs(applied[t > 10.5, 2] - 0.5 * np.asarray(tr.u_cmd)[t > 10.5, 2]).max() < 1e-15
-    from mirrorfdi.casestudies.spacecraft import _diagnose as dg
 
-    eta, _ = dg.wheel_speed_effectiveness(wrong_body, t, y, np.asarray(tr.u_cmd), speeds)
+    eta, _ = sct.wheel_speed_effectiveness(wrong_body, t, y, np.asarray(tr.u_cmd), speeds)
     # a whole window (4 s, after the 0.2 s mean) past the onset at 10 s, the ratio is the
     # loss to rounding
     np.testing.assert_allclose(eta[(t > 14.3) & (t < t[-1]), 2], 0.5, atol=1e-9)

@@ -8,8 +8,8 @@ inertia off by up to 10 % per axis, each wheel axis tilted by up to 1 deg in a r
 direction, and the wheels' angular momentum present (n = 10) where the models have none.
 The controller allocates with the nominal axes, as it would on board. Every method observes
 the same run. Fault-free calibration runs come first; each method's thresholds follow from
-their stored peaks (`thresholds_from_peaks`), so a resumed campaign decides exactly as an
-uninterrupted one.
+their stored peaks (`mirrorfdi.diagnosis.thresholds_of`), so a resumed campaign decides
+exactly as an uninterrupted one.
 """
 
 import math
@@ -29,6 +29,7 @@ from ._reproduce import (
     METHODS,
     NOISE_STD,
     SAVE_EVERY,
+    SETTINGS,
     channels,
     decide,
     method_observer,
@@ -127,7 +128,8 @@ class CampaignRunner:
 
     def rows(self, run_id: int, kind: str, thresholds: dict | None = None) -> list[dict]:
         """One row per method for run ``run_id`` of ``kind`` ("calibration" or "fault")."""
-        from ...decisions import dwell_peaks, effectiveness, fdi_statistics
+        from ...decisions import effectiveness, fdi_statistics
+        from ...diagnosis import peaks_of
         from ...observers import WithModel, from_trajectory
         from ...simulation import simulate
         from . import initial_state, measurement_noise
@@ -173,9 +175,7 @@ class CampaignRunner:
                 out.append(dict(row, diverged=True, error="non-finite estimates"))
                 continue
             if kind == "calibration":
-                peaks = dwell_peaks(
-                    a["t"], stat, dwell=DECISIONS["dwell_s"], arm_after=DECISIONS["arm_after_s"]
-                )
+                peaks = peaks_of(a["t"], stat, SETTINGS)
                 row.update({f"peak {n}": float(p) for n, p in zip(names, peaks)})
             else:
                 row.update(
@@ -416,7 +416,7 @@ def campaign(
 
 
 def _thresholds(cal_rows, methods, names) -> dict:
-    from ...decisions import thresholds_from_peaks
+    from ...diagnosis import thresholds_of
     from . import Spacecraft
 
     out = {}
@@ -428,12 +428,5 @@ def _thresholds(cal_rows, methods, names) -> dict:
         ]
         if not peaks:
             raise DivergenceError(f"every calibration run of {m} diverged: no thresholds.")
-        out[m] = thresholds_from_peaks(
-            np.asarray(peaks),
-            false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
-            margin=DECISIONS["margin"],
-            floor=threshold_floor(Spacecraft()),
-            dwell=DECISIONS["dwell_s"],
-            arm_after=DECISIONS["arm_after_s"],
-        )
+        out[m] = thresholds_of(np.asarray(peaks), SETTINGS, threshold_floor(Spacecraft()))
     return out

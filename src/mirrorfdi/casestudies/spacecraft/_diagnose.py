@@ -28,6 +28,7 @@ from ._reproduce import (
     METHODS,
     NOISE_STD,
     SAVED_ESTIMATES,
+    SETTINGS,
     channels,
     decide,
     evaluate,
@@ -37,10 +38,11 @@ from ._reproduce import (
 from ._telemetry import (
     WHEEL_SPEED,
     control_period,
-    delivered_torque,
     noise_level,
     rpm,
     torque_balance_scatter,
+    wheel_speed_effectiveness,
+    wheel_torque_balance,
 )
 
 #: Calibration runs when none is asked for: the plant's differences from the model (a
@@ -92,40 +94,6 @@ def _noise_grid(std: float) -> float:
         return 0.0
     n = NOISE_STEPS_PER_DECADE
     return float(f"{10 ** (round(n * math.log10(std)) / n):.3g}")
-
-
-def wheel_speed_effectiveness(model, t, y, u, speeds):
-    """eta_hat of each wheel from the torque its tachometer says it delivered
-    (`delivered_torque`), by the same windowed ratio as the observer's (`ETA_SETTINGS`),
-    and that torque's difference from the command, fa (N, 4). An interval that starts or
-    ends on a missing row tells nothing and is left out of the ratio."""
-    from ...decisions import effectiveness
-
-    torque = delivered_torque(model, t, y, speeds)
-    complete = np.isfinite(y).all(axis=1) & np.isfinite(u).all(axis=1)
-    complete &= np.isfinite(speeds).all(axis=1)
-    valid = (complete & np.append(complete[1:], complete[-1]))[:, None]
-    fa = np.where(valid, torque - np.nan_to_num(u), 0.0)
-    eta = effectiveness(t, np.where(valid, u, 0.0), fa, **ETA_SETTINGS)
-    return eta, fa
-
-
-def wheel_torque_balance(t, eta_hat, excitation) -> float:
-    """How well the wheels' torque balance holds on a file: the largest over the wheels of
-    the median eta_hat from the tachometers (delivered over commanded torque, with the
-    model's J_w) where the wheel's torque RMS is at the excitation gate or above, one sample
-    a second. A fault lowers its own wheel's median, so the healthiest wheel's is 1 when the
-    model's wheel inertia is the file's, J_w(model) / J_w(file) otherwise, and NaN when no
-    wheel reached the gate."""
-    step = max(1, round(1.0 / float(t[1] - t[0])))
-    medians = []
-    for j in range(eta_hat.shape[1]):
-        used = (excitation[::step, j] >= ETA_SETTINGS["min_excitation"]) & np.isfinite(
-            eta_hat[::step, j]
-        )
-        if used.any():
-            medians.append(float(np.median(eta_hat[::step, j][used])))
-    return max(medians) if medians else float("nan")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,36 +215,39 @@ WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_
 def _calibrate(est, plan, cache, say):
     """The `Calibration` of each wheel source of ``plan`` ({"observer": ..., "wheel speeds":
     ...} when the runs have wheel speeds; the sensor channels are the estimator's in both),
-    from the cache when it holds them, and whether they were cached."""
-    from ...decisions import dwell_peaks, fdi_statistics, thresholds_from_peaks
+    from the cache when it holds them, and whether they were cached. The peaks and
+    thresholds are the generic diagnosis's (`mirrorfdi.diagnosis.fault_free_peaks`), the
+    wheels' pooled (`pool_wheels`)."""
+    from ...decisions import fdi_statistics
+    from ...diagnosis import fault_free_peaks, thresholds_of
 
     key = plan.key(est.method, est.trained)
     entry = load_cached(cache, key)
     cached = entry is not None
     if entry is None:
-        peaks, drawn = {}, []
-        for i in range(plan.runs):
-            say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
-            (t, y, u, speeds), what = calibration_run(plan, i)
-            r = est.observe(t, y, u, speeds)
-            arm = float(t[0]) + DECISIONS["arm_after_s"]
-            for source, name in WHEEL_SOURCES.items():
-                if name in r:
-                    stat = fdi_statistics(r[name], r["fs_hat"])
-                    peak = dwell_peaks(t, stat, dwell=DECISIONS["dwell_s"], arm_after=arm)
-                    peaks.setdefault(source, []).append(peak.tolist())
-            drawn.append(what)
+        drawn = []
+
+        def records():
+            for i in range(plan.runs):
+                say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
+                record, what = calibration_run(plan, i)
+                drawn.append(what)
+                yield record
+
+        def statistics(_record, r):
+            return {
+                source: fdi_statistics(r[name], r["fs_hat"])
+                for source, name in WHEEL_SOURCES.items()
+                if name in r
+            }
+
+        peaks = fault_free_peaks(records(), est.observe, statistics, SETTINGS)
+        peaks = {source: p.tolist() for source, p in peaks.items()}
         entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
         save_cached(cache, key, entry)
+    floor = threshold_floor(est.model)
     calibrations = {
-        source: thresholds_from_peaks(
-            pool_wheels(np.asarray(p, dtype=float)),
-            false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
-            margin=DECISIONS["margin"],
-            floor=threshold_floor(est.model),
-            dwell=DECISIONS["dwell_s"],
-            arm_after=DECISIONS["arm_after_s"],
-        )
+        source: thresholds_of(pool_wheels(np.asarray(p, dtype=float)), SETTINGS, floor)
         for source, p in entry["peaks"].items()
     }
     return calibrations, cached
@@ -310,6 +281,7 @@ def diagnose(
     bases the wheel decisions on the tachometers when the file has wheel speeds and their
     torque balance holds, ``"observer"`` always on the estimator.
     """
+    from ...diagnosis import fault_activity, write_diagnosis
     from ...plots import estimates_plot, event_timeline_plot
     from . import DT, OBSERVER_RATE, Spacecraft, control_steps
     from ._telemetry import read
@@ -446,7 +418,6 @@ def diagnose(
         r["eta_hat"] = r[WHEEL_SOURCES[source]]
     det = decide(r, threshold, model)
     saved = SAVED_ESTIMATES + (WHEEL_SPEED_ESTIMATES if speeds is not None else ())
-    np.savez_compressed(out / "estimates.npz", **{k: r[k] for k in saved})
     wheels = list(model.actuator_fault_names)
 
     def event_json(e):
@@ -503,33 +474,28 @@ def diagnose(
         "first_alarm_s": det.first_alarm_s(),
         "metrics": None,
     }
-    figures = ["estimates.png", "events.png"]
-    estimates_plot(
-        model,
-        r,
-        true,
-        eta_hat=r["eta_hat"],
-        scale=180 / math.pi,
-        unit="deg",
-        input_unit="N m",
-        title=f"diagnosis of {Path(path).name} ({method.upper()})",
-    ).savefig(out / "estimates.png", dpi=100)
-    if true is not None:
-        fa_active = (true["eta"] != 1.0) | (true["fa"] != 0.0)
-        fs_active = true["fs"] != 0.0
-        active = np.concatenate([fa_active, fs_active], axis=1)
-        # the metrics of a reproduced run: the same evaluation, on the file's truth
-        result["metrics"] = evaluate(
-            {**r, **true, "fa_active": fa_active, "fs_active": fs_active}, det, model
+    figures = {
+        "estimates.png": estimates_plot(
+            model,
+            r,
+            true,
+            eta_hat=r["eta_hat"],
+            scale=180 / math.pi,
+            unit="deg",
+            input_unit="N m",
+            title=f"diagnosis of {Path(path).name} ({method.upper()})",
         )
-    else:
-        active = np.zeros_like(det.alarm)
-    event_timeline_plot(
+    }
+    active = fault_activity(true, det.alarm.shape)
+    if true is not None:
+        # the metrics of a reproduced run: the same evaluation, on the file's truth
+        n = model.n_actuator_faults
+        active_runs = {"fa_active": active[:, :n], "fs_active": active[:, n:]}
+        result["metrics"] = evaluate({**r, **true, **active_runs}, det, model)
+    figures["events.png"] = event_timeline_plot(
         r["t"], {method.upper(): det.alarm}, active, names, title=f"alarms: {Path(path).name}"
-    ).savefig(out / "events.png", dpi=100)
-    (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "report.md").write_text(
-        diagnosis_report(path, tel, result, model_info, plan, threshold, names, step)
-        + "".join(f"![{f}]({f})\n" for f in figures)
     )
+    report = diagnosis_report(path, tel, result, model_info, plan, threshold, names, step)
+    report += "".join(f"![{f}]({f})\n" for f in figures)
+    write_diagnosis(out, result, {k: r[k] for k in saved}, figures, report)
     return result

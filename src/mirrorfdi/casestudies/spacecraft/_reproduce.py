@@ -10,6 +10,7 @@ checked from the numbers computed here.
 """
 
 import dataclasses
+import functools
 import json
 import time
 from collections.abc import Callable
@@ -19,9 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ...diagnosis import DecisionSettings
+from ...diagnosis import channels as channels
 from ._reproduce_report import SCENARIO_B_EVENTS as SCENARIO_B_EVENTS
 from ._reproduce_report import _claim_notes as _claim_notes
-from ._reproduce_report import _figures, _report
+from ._reproduce_figures import _figures
+from ._reproduce_report import _report
 from ._reproduce_report import _target_notes as _target_notes
 from ._targets import (
     ETA_BAND,
@@ -66,6 +70,21 @@ DECISIONS = {
     "sensor_floor": HEALTHY_SENSOR_BAND,
     "grace_s": 4.0,  # a detection up to one eta window after a fault ends still counts
 }
+#: `DECISIONS` as every case's decision settings: the spacecraft decides through the same
+#: stages as a case file's diagnosis (`mirrorfdi.diagnosis.decide`, `thresholds_of`).
+SETTINGS = DecisionSettings(
+    eta_window_s=DECISIONS["eta_window_s"],
+    eta_smooth_s=DECISIONS["eta_smooth_s"],
+    dwell_s=DECISIONS["dwell_s"],
+    clear_after_s=DECISIONS["clear_after_s"],
+    arm_after_s=DECISIONS["arm_after_s"],
+    grace_s=DECISIONS["grace_s"],
+    false_alarm_rate_per_run=DECISIONS["false_alarm_rate_per_run"],
+    margin=DECISIONS["margin"],
+    actuator_floor=DECISIONS["actuator_floor"],
+    sensor_floor=np.full(3, DECISIONS["sensor_floor"]),
+    min_excitation=np.full(4, DECISIONS["eta_min_excitation_N_m"]),
+)
 #: `effectiveness` keywords from `DECISIONS`.
 ETA_SETTINGS = {
     "window": DECISIONS["eta_window_s"],
@@ -190,7 +209,8 @@ _WORKER: dict = {}
 
 
 def _run_one(spec: RunSpec, horizon: float, trained: Path | None):
-    """One run in this process, with the observers built once per process."""
+    """One run in this process, with the observers built once per process (the task of
+    `mirrorfdi.diagnosis.run_plan`)."""
     from ... import enable_x64
     from . import Spacecraft
 
@@ -199,24 +219,14 @@ def _run_one(spec: RunSpec, horizon: float, trained: Path | None):
     key = (spec.method, trained, spec.shared)
     if key not in _WORKER:
         _WORKER[key] = method_observer(system, spec.method, trained, spec.shared)
-    return spec, simulate_run(spec, system, _WORKER[key], horizon=horizon)
+    return simulate_run(spec, system, _WORKER[key], horizon=horizon)
 
 
-def _run_all(specs, horizon, trained, jobs):
-    """(spec, result) as the runs finish."""
-    if jobs == 1:
-        for spec in specs:
-            yield _run_one(spec, horizon, trained)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    # spawn, not fork: a forked JAX runtime can deadlock
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(jobs, mp_context=context) as pool:
-        futures = [pool.submit(_run_one, spec, horizon, trained) for spec in specs]
-        for future in as_completed(futures):
-            yield future.result()
+#: What `run_plan` saves of each run: the estimates, and the truth they are scored against.
+RUN_FILES = {
+    "estimates.npz": SAVED_ESTIMATES,
+    "truth.npz": ("t", "x", "eta", "fa", "fs", "u", "fa_active", "fs_active"),
+}
 
 
 def _statistics(r):
@@ -227,50 +237,24 @@ def _statistics(r):
 
 def threshold_floor(system) -> np.ndarray:
     """The least threshold of each channel (wheels, then sensors)."""
-    return np.array(
-        [DECISIONS["actuator_floor"]] * system.n_actuator_faults
-        + [DECISIONS["sensor_floor"]] * system.n_sensor_faults
-    )
+    return SETTINGS.floor(system.n_actuator_faults, None)
 
 
 def calibrate(runs: list[dict], system):
-    """Thresholds of one method from its fault-free runs."""
-    from ...decisions import calibrate_thresholds
+    """Thresholds of one method from its fault-free runs (`mirrorfdi.diagnosis`'s stages)."""
+    from ...diagnosis import peaks_of, thresholds_of
 
-    floor = threshold_floor(system)
-    return calibrate_thresholds(
-        runs[0]["t"],
-        np.stack([_statistics(r) for r in runs]),
-        dwell=DECISIONS["dwell_s"],
-        false_alarm_rate=DECISIONS["false_alarm_rate_per_run"],
-        margin=DECISIONS["margin"],
-        floor=floor,
-        arm_after=DECISIONS["arm_after_s"],
-    )
-
-
-def channels(system) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    names = tuple(system.actuator_fault_names) + tuple(system.sensor_fault_names)
-    kinds = ("actuator",) * system.n_actuator_faults + ("sensor",) * system.n_sensor_faults
-    return names, kinds
+    peaks = np.stack([peaks_of(r["t"], _statistics(r), SETTINGS) for r in runs])
+    return thresholds_of(peaks, SETTINGS, threshold_floor(system))
 
 
 def decide(r: dict, threshold, system):
-    """Alarms and events of one run (arms `DECISIONS` ``arm_after_s`` after its first sample)."""
-    from ...decisions import detect
+    """Alarms and events of one run (armed ``arm_after_s`` after its first sample)."""
+    from ...diagnosis import decide
 
     names, kinds = channels(system)
-    return detect(
-        r["t"],
-        _statistics(r),
-        threshold,
-        dwell=DECISIONS["dwell_s"],
-        clear_after=DECISIONS["clear_after_s"],
-        arm_after=float(r["t"][0]) + DECISIONS["arm_after_s"],
-        channels=names,
-        kinds=kinds,
-        estimate=np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1),
-    )
+    estimate = np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1)
+    return decide(r["t"], _statistics(r), threshold, SETTINGS, names, kinds, estimate)
 
 
 def _rms(a):
@@ -400,24 +384,15 @@ def reproduce(
     for needed in ("md", "gd"):
         if needed not in methods:
             raise ValueError("the paper's comparison needs both md and gd among the methods.")
+    from ...diagnosis import run_plan
+
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
+    task = functools.partial(_run_one, horizon=horizon, trained=trained)
     specs = plan(methods, seeds)
-    results = {}
-    for k, (spec, r) in enumerate(_run_all(specs, horizon, trained, jobs)):
-        if progress:
-            progress(k + 1, len(specs), spec.label)
-        results[spec] = r
-        folder = out / "runs" / spec.label
-        folder.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(folder / "estimates.npz", **{k: r[k] for k in SAVED_ESTIMATES})
-        np.savez_compressed(
-            folder / "truth.npz",
-            **{k: r[k] for k in ("t", "x", "eta", "fa", "fs", "u", "fa_active", "fs_active")},
-        )
+    results = run_plan(specs, task, out, saved=RUN_FILES, jobs=jobs, progress=progress)
     if progress:
         progress(len(specs), len(specs), "decisions and metrics")
-    results = {spec: results[spec] for spec in specs}  # plan order, however the runs finished
     return analyse(
         out, results, methods=methods, seeds=seeds, horizon=horizon, trained=trained, start=start
     )
@@ -425,12 +400,9 @@ def reproduce(
 
 def load_runs(out: Path, methods=METHODS, seeds: int = 3) -> dict:
     """The results of `reproduce` read back from ``out/runs`` (to redo the analysis)."""
-    results = {}
-    for spec in plan(methods, seeds):
-        folder = out / "runs" / spec.label
-        with np.load(folder / "estimates.npz") as e, np.load(folder / "truth.npz") as t:
-            results[spec] = {**{k: e[k] for k in e.files}, **{k: t[k] for k in t.files}}
-    return results
+    from ...diagnosis import load_runs
+
+    return load_runs(out, plan(methods, seeds), tuple(RUN_FILES))
 
 
 def analyse(out: Path, results: dict, *, methods, seeds, horizon, trained=None, start=None) -> dict:

@@ -7,7 +7,9 @@ an array ``wheel_speed`` (N, 4) in an npz. The simulator's ``trajectory.npz`` of
 with wheel momentum is read as is: its wheel states (``x[:, 6:10]``) are the speeds.
 
 From the file alone this module estimates what the calibration must match: the noise of
-each output group (`noise_level`) and the control loop's period (`control_period`).
+each output group (`noise_level`) and the control loop's period (`control_period`); from
+the wheel speeds, the torque each wheel delivered (`delivered_torque`) and its
+effectiveness by that balance (`wheel_speed_effectiveness`, `wheel_torque_balance`).
 """
 
 import dataclasses
@@ -171,3 +173,40 @@ def torque_balance_scatter(system, t, y, u, speeds, rate_noise: float) -> dict:
         "excess": math.sqrt(max(scatter**2 - predicted**2, 0.0)),
         "lag1": lag1,
     }
+
+
+def wheel_speed_effectiveness(model, t, y, u, speeds):
+    """eta_hat of each wheel from the torque its tachometer says it delivered
+    (`delivered_torque`), by the same windowed ratio as the observer's (`ETA_SETTINGS`),
+    and that torque's difference from the command, fa (N, 4). An interval that starts or
+    ends on a missing row tells nothing and is left out of the ratio."""
+    from ...decisions import effectiveness
+    from ._reproduce import ETA_SETTINGS
+
+    torque = delivered_torque(model, t, y, speeds)
+    complete = np.isfinite(y).all(axis=1) & np.isfinite(u).all(axis=1)
+    complete &= np.isfinite(speeds).all(axis=1)
+    valid = (complete & np.append(complete[1:], complete[-1]))[:, None]
+    fa = np.where(valid, torque - np.nan_to_num(u), 0.0)
+    eta = effectiveness(t, np.where(valid, u, 0.0), fa, **ETA_SETTINGS)
+    return eta, fa
+
+
+def wheel_torque_balance(t, eta_hat, excitation) -> float:
+    """How well the wheels' torque balance holds on a file: the largest over the wheels of
+    the median eta_hat from the tachometers (delivered over commanded torque, with the
+    model's J_w) where the wheel's torque RMS is at the excitation gate or above, one sample
+    a second. A fault lowers its own wheel's median, so the healthiest wheel's is 1 when the
+    model's wheel inertia is the file's, J_w(model) / J_w(file) otherwise, and NaN when no
+    wheel reached the gate."""
+    from ._reproduce import ETA_SETTINGS
+
+    step = max(1, round(1.0 / float(t[1] - t[0])))
+    medians = []
+    for j in range(eta_hat.shape[1]):
+        used = (excitation[::step, j] >= ETA_SETTINGS["min_excitation"]) & np.isfinite(
+            eta_hat[::step, j]
+        )
+        if used.any():
+            medians.append(float(np.median(eta_hat[::step, j][used])))
+    return max(medians) if medians else float("nan")
