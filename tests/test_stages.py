@@ -3,6 +3,8 @@
 
 import dataclasses
 import json
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -15,6 +17,7 @@ from mirrorfdi.diagnosis import (
     fault_activity,
     fault_free_peaks,
     load_runs,
+    observation_threads,
     peaks_of,
     run_plan,
     thresholds_of,
@@ -91,6 +94,43 @@ def test_fault_free_peaks_observes_every_record_once():
     np.testing.assert_array_equal(peaks["first"], expected[:, :1])
     with pytest.raises(ValueError, match="no fault-free record"):
         fault_free_peaks([], observe, statistics, SETTINGS)
+
+
+def test_fault_free_peaks_in_threads_are_those_in_order():
+    """Records made by functions and observed by a pool of threads: the same peaks, in the
+    order of the records however the threads finished (the first observation waits until
+    the last has been made, so they cannot finish in order), and a failing record raises."""
+    made = threading.Event()
+
+    def maker(seed):
+        def make():
+            if seed == 3:
+                made.set()
+            return _record(seed, t0=float(seed))
+
+        return make
+
+    def observe(t, stat):
+        if t[0] == 0.0:
+            assert made.wait(5.0)
+        return {"statistic": stat}
+
+    def statistics(record, r):
+        return {"channels": r["statistic"]}
+
+    with ThreadPoolExecutor(4) as pool:
+        peaks = fault_free_peaks(
+            [maker(s) for s in range(4)], observe, statistics, SETTINGS, pool=pool
+        )
+    expected = np.stack([peaks_of(*_record(s, t0=float(s)), SETTINGS) for s in range(4)])
+    np.testing.assert_array_equal(peaks["channels"], expected)
+
+    def failing(t, stat):
+        raise FloatingPointError(f"record from {t[0]:g} s")
+
+    with ThreadPoolExecutor(2) as pool, pytest.raises(FloatingPointError, match="from 1 s"):
+        fault_free_peaks([maker(1), maker(2)], failing, statistics, SETTINGS, pool=pool)
+    assert observation_threads() >= 1
 
 
 def test_fault_activity_and_the_files_of_a_diagnosis(tmp_path):

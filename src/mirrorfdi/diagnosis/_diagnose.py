@@ -12,7 +12,9 @@ fault-free files, simulated runs of the case's closed loop.
 """
 
 import dataclasses
+import functools
 from collections.abc import Callable
+from concurrent.futures import Executor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +27,14 @@ from ._settings import (
     decision_settings,
     estimator_settings,
 )
-from ._stages import decide, fault_activity, fault_free_peaks, thresholds_of, write_diagnosis
+from ._stages import (
+    decide,
+    fault_activity,
+    fault_free_peaks,
+    observation_threads,
+    thresholds_of,
+    write_diagnosis,
+)
 
 #: What estimates.npz holds.
 SAVED_ESTIMATES = ("t", "x_hat", "fa_hat", "fs_hat", "eta_hat", "excitation", "r", "missing")
@@ -136,12 +145,17 @@ def _check_segment(cal: CalibrationSettings, d) -> None:
 
 
 def calibrate(
-    est: CaseEstimator, tel, cal: CalibrationSettings, say: Callable[[str], None]
+    est: CaseEstimator,
+    tel,
+    cal: CalibrationSettings,
+    say: Callable[[str], None],
+    pool: Executor | None = None,
 ) -> tuple[object, str, object]:
     """Thresholds (`mirrorfdi.decisions.Calibration`) from the fault-free data of ``cal``
     for a record like ``tel``, a sentence saying what they came from, and with isolation by
     hypotheses the fit threshold $\\tau$ (a one-channel `Calibration` of the fault-free
-    peaks of $J_\\emptyset$, never below the number of outputs; else None)."""
+    peaks of $J_\\emptyset$, never below the number of outputs; else None). ``pool``:
+    threads that observe several records at once (`fault_free_peaks`)."""
     case, d = est.case, est.decisions
     step = tel.sample_step
     records = []
@@ -169,9 +183,11 @@ def calibrate(
                 "sampled like it."
             )
         for i in range(cal.runs):
-            say(f"calibrating: simulating fault-free run {i + 1} of {cal.runs}")
+            # simulated where it is observed, in the pool's threads
             records.append(
-                simulated_record(case, len(tel.t), every, cal.seed + i, cal.plant_tolerance)
+                functools.partial(
+                    simulated_record, case, len(tel.t), every, cal.seed + i, cal.plant_tolerance
+                )
             )
         spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
         runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
@@ -184,7 +200,7 @@ def calibrate(
             stats["fit"] = _fault_free_fit(est, *record).T
         return stats
 
-    peaks = fault_free_peaks(records, est.observe, of_record, d, say, len(records))
+    peaks = fault_free_peaks(records, est.observe, of_record, d, say, len(records), pool)
     floor = d.floor(case.model.n_actuator_faults, est.sensor_scale)
     calibration = thresholds_of(peaks["channels"], d, floor)
     fit = thresholds_of(peaks["fit"], d, float(case.model.n_outputs)) if hypotheses else None
@@ -318,9 +334,16 @@ def diagnose(
     est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
     model = case.model
     names, kinds = channels(model)
-    calib, source, fit_calibration = calibrate(est, tel, cal, say)
-    say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
-    r = est.observe(tel.t, tel.y, tel.u)
+    # the file is observed while the calibration records are, sharing the threads
+    with ThreadPoolExecutor(observation_threads()) as pool:
+        say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
+        observed = pool.submit(est.observe, tel.t, tel.y, tel.u)
+        try:
+            calib, source, fit_calibration = calibrate(est, tel, cal, say, pool)
+        except BaseException:
+            observed.cancel()
+            raise
+        r = observed.result()
     estimate = np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1)
     statistic, threshold, hypotheses = statistics(r), calib.threshold, None
     if decisions.isolation == "hypotheses":

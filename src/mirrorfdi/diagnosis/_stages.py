@@ -15,6 +15,7 @@ same stages with the same `DecisionSettings`, so that both decide alike.
 
 import json
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Executor
 from pathlib import Path
 
 import numpy as np
@@ -32,30 +33,62 @@ def peaks_of(t: np.ndarray, statistic: np.ndarray, decisions: DecisionSettings) 
     return dwell_peaks(t, statistic, dwell=decisions.dwell_s, arm_after=arm)
 
 
+def observation_threads() -> int:
+    """How many records `fault_free_peaks` observes at once by default: the cores this
+    process may use. JAX releases the interpreter lock while a compiled program runs, so
+    records observed in threads of one process share no Python time: on the 2-core machine
+    of docs/benchmarks.md two threads observed four 60 s, 100 Hz records 2.5x as fast as
+    one."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def fault_free_peaks(
-    records: Iterable[tuple],
+    records: Iterable[tuple | Callable[[], tuple]],
     observe: Callable[..., dict],
     statistics: Callable[[tuple, dict], Mapping[str, np.ndarray]],
     decisions: DecisionSettings,
     say: Callable[[str], None] = lambda _msg: None,
     count: int | None = None,
+    pool: Executor | None = None,
 ) -> dict[str, np.ndarray]:
     """The fault-free peaks of each statistic: for every record ``(t, y, u, ...)``, its
     estimates ``r = observe(*record)`` and ``statistics(record, r)`` (a name for each
     statistic, (N, c) on the record's samples), each reduced to its largest value held for
     ``decisions.dwell_s`` once armed (``decisions.arm_after_s`` after the record's first
-    sample). Returns each name's peaks, (records, c). ``count``: how many records there
-    are, for the progress messages."""
-    peaks: dict[str, list] = {}
-    for i, record in enumerate(records):
+    sample). Returns each name's peaks, (records, c), in the order of ``records``.
+
+    A record may be given as a function that makes it (a simulation, say), called where the
+    record is observed. ``pool``: an executor (threads; `observation_threads`) that observes
+    several records at once, so that a caller may share it with other work; one record after
+    the other without it. ``count``: how many records there are, for the progress messages.
+    """
+
+    def one(i, item):
         of = f" of {count}" if count is not None else ""
         say(f"calibrating: observing fault-free record {i + 1}{of}")
+        record = item() if callable(item) else item
         r = observe(*record)
-        for name, stat in statistics(record, r).items():
-            peaks.setdefault(name, []).append(peaks_of(record[0], stat, decisions))
-    if not peaks:
+        stats = statistics(record, r)
+        return {name: peaks_of(record[0], stat, decisions) for name, stat in stats.items()}
+
+    if pool is None:
+        found = [one(i, item) for i, item in enumerate(records)]
+    else:
+        futures = [pool.submit(one, i, item) for i, item in enumerate(records)]
+        try:
+            found = [f.result() for f in futures]
+        except BaseException:
+            for f in futures:  # the first failure stops what has not started
+                f.cancel()
+            raise
+    if not found:
         raise ValueError("no fault-free record to calibrate the thresholds on.")
-    return {name: np.asarray(p, dtype=float) for name, p in peaks.items()}
+    return {name: np.asarray([p[name] for p in found], dtype=float) for name in found[0]}
 
 
 def thresholds_of(peaks: np.ndarray, decisions: DecisionSettings, floor: np.ndarray | float):

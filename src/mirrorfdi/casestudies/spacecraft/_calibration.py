@@ -33,6 +33,29 @@ PLANT_TOLERANCE = {
 REFERENCE_SCALE = (0.5, 1.5)
 #: The layout of a cached calibration: raise it when what `_diagnose` stores changes.
 CACHE_FORMAT = 1
+#: The wheel-speed range of the calibration runs is the file's, rounded up to this (rad/s:
+#: 100 rpm), and the noise the file's, to the nearest of 10 steps per decade, so that the
+#: files of one spacecraft share a calibration (``calibration_cache``).
+WHEEL_SPEED_GRID = 100 * 2 * math.pi / 60
+NOISE_STEPS_PER_DECADE = 10
+
+
+def noise_grid(std: float) -> float:
+    """``std`` to the nearest of `NOISE_STEPS_PER_DECADE` steps per decade (0 stays 0)."""
+    if std <= 0:
+        return 0.0
+    n = NOISE_STEPS_PER_DECADE
+    return float(f"{10 ** (round(n * math.log10(std)) / n):.3g}")
+
+
+def pool_wheels(peaks: np.ndarray) -> np.ndarray:
+    """The fault-free peaks (runs, 4 wheels + 3 sensors) with every wheel's replaced by the
+    largest of the run's four: over random manoeuvres and random directions of the plant's
+    differences the four wheels of the pyramid are alike, so each run gives four samples of
+    one wheel's peak, and one threshold serves them all."""
+    pooled = peaks.copy()
+    pooled[:, :4] = peaks[:, :4].max(axis=1, keepdims=True)
+    return pooled
 
 
 @dataclasses.dataclass(frozen=True)

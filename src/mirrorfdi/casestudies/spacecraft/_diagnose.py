@@ -9,9 +9,11 @@ match the file (`_calibration`), which the report describes.
 """
 
 import dataclasses
+import functools
 import json
 import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -19,7 +21,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..._core.errors import DivergenceError
-from ._calibration import CalibrationPlan, calibration_run, load_cached, save_cached
+from ._calibration import (
+    WHEEL_SPEED_GRID,
+    CalibrationPlan,
+    calibration_run,
+    load_cached,
+    noise_grid,
+    pool_wheels,
+    save_cached,
+)
 from ._diagnosis_report import diagnosis_report
 from ._reproduce import (
     DECISIONS,
@@ -48,11 +58,6 @@ from ._telemetry import (
 #: Calibration runs when none is asked for: the plant's differences from the model (a
 #: random direction for each) move the fault-free peaks more than the noise does.
 CALIBRATION_RUNS = 6
-#: The wheel-speed range of the calibration runs is the file's, rounded up to this (rad/s:
-#: 100 rpm), and the noise the file's, to the nearest of 10 steps per decade, so that the
-#: files of one spacecraft share a calibration (``calibration_cache``).
-WHEEL_SPEED_GRID = 100 * 2 * math.pi / 60
-NOISE_STEPS_PER_DECADE = 10
 #: The observer's contraction rate along the file, as a share of its design rate, below
 #: which its gain is designed again along the file's own samples.
 MIN_CONTRACTION_SHARE = 0.5
@@ -86,14 +91,6 @@ WHEEL_SPEED_ESTIMATES = ("eta_hat_observer", "eta_hat_wheel_speed", "fa_wheel_sp
 #: the model's wheel inertia holds on the file: the healthiest wheel's median ratio of
 #: delivered to commanded torque within 10 % of 1 (`wheel_torque_balance`).
 WHEEL_BALANCE_TOLERANCE = 0.1
-
-
-def _noise_grid(std: float) -> float:
-    """``std`` to the nearest of `NOISE_STEPS_PER_DECADE` steps per decade (0 stays 0)."""
-    if std <= 0:
-        return 0.0
-    n = NOISE_STEPS_PER_DECADE
-    return float(f"{10 ** (round(n * math.log10(std)) / n):.3g}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,26 +195,16 @@ def _thresholds_from_file(path: Path, method: str, names) -> np.ndarray:
         ) from err
 
 
-def pool_wheels(peaks: np.ndarray) -> np.ndarray:
-    """The fault-free peaks (runs, 4 wheels + 3 sensors) with every wheel's replaced by the
-    largest of the run's four: over random manoeuvres and random directions of the plant's
-    differences the four wheels of the pyramid are alike, so each run gives four samples of
-    one wheel's peak, and one threshold serves them all."""
-    pooled = peaks.copy()
-    pooled[:, :4] = peaks[:, :4].max(axis=1, keepdims=True)
-    return pooled
-
-
 #: The eta_hat each wheel statistic comes from, by the name of its wheel decisions.
 WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_speed"}
 
 
-def _calibrate(est, plan, cache, say):
+def _calibrate(est, plan, cache, say, pool=None):
     """The `Calibration` of each wheel source of ``plan`` ({"observer": ..., "wheel speeds":
     ...} when the runs have wheel speeds; the sensor channels are the estimator's in both),
     from the cache when it holds them, and whether they were cached. The peaks and
-    thresholds are the generic diagnosis's (`mirrorfdi.diagnosis.fault_free_peaks`), the
-    wheels' pooled (`pool_wheels`)."""
+    thresholds are the generic diagnosis's (`mirrorfdi.diagnosis.fault_free_peaks`, each run
+    simulated and observed in a thread of ``pool``), the wheels' pooled (`pool_wheels`)."""
     from ...decisions import fdi_statistics
     from ...diagnosis import fault_free_peaks, thresholds_of
 
@@ -225,14 +212,12 @@ def _calibrate(est, plan, cache, say):
     entry = load_cached(cache, key)
     cached = entry is not None
     if entry is None:
-        drawn = []
+        drawn = [None] * plan.runs
 
-        def records():
-            for i in range(plan.runs):
-                say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
-                record, what = calibration_run(plan, i)
-                drawn.append(what)
-                yield record
+        def record(i):
+            say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
+            made, drawn[i] = calibration_run(plan, i)
+            return made
 
         def statistics(_record, r):
             return {
@@ -241,7 +226,8 @@ def _calibrate(est, plan, cache, say):
                 if name in r
             }
 
-        peaks = fault_free_peaks(records(), est.observe, statistics, SETTINGS)
+        records = [functools.partial(record, i) for i in range(plan.runs)]
+        peaks = fault_free_peaks(records, est.observe, statistics, SETTINGS, pool=pool)
         peaks = {source: p.tolist() for source, p in peaks.items()}
         entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
         save_cached(cache, key, entry)
@@ -281,7 +267,7 @@ def diagnose(
     bases the wheel decisions on the tachometers when the file has wheel speeds and their
     torque balance holds, ``"observer"`` always on the estimator.
     """
-    from ...diagnosis import fault_activity, write_diagnosis
+    from ...diagnosis import fault_activity, observation_threads, write_diagnosis
     from ...plots import estimates_plot, event_timeline_plot
     from . import DT, OBSERVER_RATE, Spacecraft, control_steps
     from ._telemetry import read
@@ -347,7 +333,7 @@ def diagnose(
         excess = balance_scatter["excess"]
         if excess > SCATTER_SIGNIFICANT * balance_scatter["predicted"] + SCATTER_FLOOR:
             if balance_scatter["lag1"] < NOISE_LAG1:  # white noise on the tachometers
-                speed_noise = _noise_grid(
+                speed_noise = noise_grid(
                     excess * step / (float(model.wheel_inertia) * math.sqrt(2.0))
                 )
             elif period == 1 and control_rate is None:  # a command that changes within
@@ -372,8 +358,32 @@ def diagnose(
             contraction["redesigned_min_along_file"] = redesign.achieved_rate
 
     out.mkdir(parents=True, exist_ok=True)
-    say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
-    r = est.observe(tel.t, tel.y, tel.u, speeds)
+    threshold = None
+    if thresholds is not None:  # read before any observation, to refuse a wrong file first
+        threshold = _thresholds_from_file(thresholds, method, names)
+    plan, calibrations, cached = None, {}, False
+    est.observer(tel.y[0])  # its observer built here once, not by two threads at once
+    # the file is observed while the calibration runs are simulated and observed
+    with ThreadPoolExecutor(observation_threads()) as pool:
+        say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
+        observed = pool.submit(est.observe, tel.t, tel.y, tel.u, speeds)
+        if thresholds is None:
+            plan = CalibrationPlan(
+                n_samples=len(tel.t),
+                every=every,
+                control_every=control_every,
+                attitude_noise=noise_std if noise_std is not None else noise_grid(estimated[0]),
+                rate_noise=noise_std if noise_std is not None else noise_grid(estimated[1]),
+                wheel_speed_max=speed_max,
+                runs=calibration_runs,
+                wheel_speed_noise=speed_noise,
+            )
+            try:
+                calibrations, cached = _calibrate(est, plan, calibration_cache, say, pool)
+            except BaseException:
+                observed.cancel()
+                raise
+        r = observed.result()
     balance = None
     tachometers = False  # may the wheel decisions rest on the wheel speeds?
     if speeds is not None:
@@ -384,25 +394,10 @@ def diagnose(
             and balance is not None
             and abs(balance - 1.0) <= WHEEL_BALANCE_TOLERANCE
         )
-    plan = None
-    calibrations = {}
-    cached = False
     if thresholds is not None:
-        threshold = _thresholds_from_file(thresholds, method, names)
         threshold_source = str(thresholds)
         source = "wheel speeds" if tachometers else "observer"
     else:
-        plan = CalibrationPlan(
-            n_samples=len(tel.t),
-            every=every,
-            control_every=control_every,
-            attitude_noise=noise_std if noise_std is not None else _noise_grid(estimated[0]),
-            rate_noise=noise_std if noise_std is not None else _noise_grid(estimated[1]),
-            wheel_speed_max=speed_max,
-            runs=calibration_runs,
-            wheel_speed_noise=speed_noise,
-        )
-        calibrations, cached = _calibrate(est, plan, calibration_cache, say)
         # the tachometers decide for the wheels unless the estimator tells a change of
         # effectiveness much better (noisy tachometers)
         source = "observer"
