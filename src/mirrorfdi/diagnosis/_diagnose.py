@@ -156,6 +156,15 @@ def calibrate(
     hypotheses the fit threshold $\\tau$ (a one-channel `Calibration` of the fault-free
     peaks of $J_\\emptyset$, never below the number of outputs; else None). ``pool``:
     threads that observe several records at once (`fault_free_peaks`)."""
+    records, what = calibration_records(est, tel, cal)
+    calibration, fit = thresholds_on(est, records, say, pool)
+    return calibration, what, fit
+
+
+def calibration_records(est: CaseEstimator, tel, cal: CalibrationSettings) -> tuple[list, str]:
+    """The fault-free records of ``cal`` for a record like ``tel`` (each ``(t, y, u)``, or a
+    function that simulates one), and a sentence saying what they are; refuses a record that
+    cannot serve (another sample rate) before any is observed."""
     case, d = est.case, est.decisions
     step = tel.sample_step
     records = []
@@ -192,6 +201,15 @@ def calibrate(
         spread = f", parameters spread by {cal.plant_tolerance:g}" if cal.plant_tolerance else ""
         runs = f"{cal.runs} fault-free simulated run" + ("s" if cal.runs > 1 else "")
         what = f"{runs} of the case's closed loop{spread}"
+    return records, what
+
+
+def thresholds_on(
+    est: CaseEstimator, records: list, say: Callable[[str], None], pool: Executor | None = None
+) -> tuple[object, object]:
+    """The thresholds and the fit threshold of `calibrate` from its ``records``
+    (`calibration_records`)."""
+    case, d = est.case, est.decisions
     hypotheses = d.isolation == "hypotheses"
 
     def of_record(record, r):
@@ -204,7 +222,7 @@ def calibrate(
     floor = d.floor(case.model.n_actuator_faults, est.sensor_scale)
     calibration = thresholds_of(peaks["channels"], d, floor)
     fit = thresholds_of(peaks["fit"], d, float(case.model.n_outputs)) if hypotheses else None
-    return calibration, what, fit
+    return calibration, fit
 
 
 def _fault_free_fit(est: CaseEstimator, t, y, u) -> np.ndarray:
@@ -334,15 +352,12 @@ def diagnose(
     est = build_estimator(case, settings, decisions, nominal_run(case), tel.sample_step)
     model = case.model
     names, kinds = channels(model)
+    records, source = calibration_records(est, tel, cal)  # a wrong one refused first
     # the file is observed while the calibration records are, sharing the threads
     with ThreadPoolExecutor(observation_threads()) as pool:
         say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
         observed = pool.submit(est.observe, tel.t, tel.y, tel.u)
-        try:
-            calib, source, fit_calibration = calibrate(est, tel, cal, say, pool)
-        except BaseException:
-            observed.cancel()
-            raise
+        calib, fit_calibration = thresholds_on(est, records, say, pool)
         r = observed.result()
     estimate = np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1)
     statistic, threshold, hypotheses = statistics(r), calib.threshold, None

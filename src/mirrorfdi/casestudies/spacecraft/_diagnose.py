@@ -378,11 +378,7 @@ def diagnose(
                 runs=calibration_runs,
                 wheel_speed_noise=speed_noise,
             )
-            try:
-                calibrations, cached = _calibrate(est, plan, calibration_cache, say, pool)
-            except BaseException:
-                observed.cancel()
-                raise
+            calibrations, cached = _calibrate(est, plan, calibration_cache, say, pool)
         r = observed.result()
     balance = None
     tachometers = False  # may the wheel decisions rest on the wheel speeds?
