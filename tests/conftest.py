@@ -1,7 +1,8 @@
 """Strict JAX settings for every test: float64 on, implicit rank promotion is an error.
 
 Compilations are kept on disk for the session (JAX's persistent cache, in a fresh temporary
-folder unless JAX_COMPILATION_CACHE_DIR names one), so the command-line runs the tests start
+folder unless JAX_COMPILATION_CACHE_DIR names one; the command line's solved contraction
+designs likewise, MIRRORFDI_DESIGN_CACHE_DIR), so the command-line runs the tests start
 as subprocesses and the tests that build the same simulation again reuse what was compiled.
 """
 
@@ -22,6 +23,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     # set before any subprocess starts, so that it inherits the folder
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mirrorfdi-jax-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
+if "MIRRORFDI_DESIGN_CACHE_DIR" not in os.environ:
+    # the command-line runs keep their solved contraction designs here, not in ~/.cache
+    os.environ["MIRRORFDI_DESIGN_CACHE_DIR"] = tempfile.mkdtemp(prefix="mirrorfdi-designs-")
+    atexit.register(shutil.rmtree, os.environ["MIRRORFDI_DESIGN_CACHE_DIR"], True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update(

@@ -45,3 +45,59 @@ def test_unseen_unstable_mode_is_reported_as_infeasible():
         design_observer_gain(system, np.zeros((2, 2)), np.zeros((2, 1)), rate=0.1)
     with pytest.raises(ValueError, match="rate must be >= 0"):
         design_observer_gain(system, np.zeros((2, 2)), np.zeros((2, 1)), rate=-1.0)
+
+
+def test_a_kept_design_is_read_back_only_for_the_same_problem(tmp_path, monkeypatch):
+    def unstable(a):
+        return LinearSystem(np.array([[a]]), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
+
+    xs, us = np.zeros((3, 1)), np.zeros((3, 1))
+    first = design_observer_gain(unstable(1.0), xs, us, rate=0.5, cache=tmp_path)
+    assert len(list(tmp_path.glob("design-*.npz"))) == 1
+    solved = []
+    real_solve = _contraction._solve
+    monkeypatch.setattr(
+        _contraction, "_solve", lambda *args: solved.append(args[5]) or real_solve(*args)
+    )
+    again = design_observer_gain(unstable(1.0), xs, us, rate=0.5, cache=tmp_path)
+    assert solved == []  # read back, not solved
+    assert again.gain.tobytes() == first.gain.tobytes()
+    assert again.metric.tobytes() == first.metric.tobytes()
+    assert (again.rate, again.achieved_rate, again.status) == (
+        first.rate,
+        first.achieved_rate,
+        first.status,
+    )
+    # another rate, or other Jacobians at the same samples, is another problem
+    other_rate = design_observer_gain(unstable(1.0), xs, us, rate=2.0, cache=tmp_path)
+    other_model = design_observer_gain(unstable(3.0), xs, us, rate=0.5, cache=tmp_path)
+    assert solved == [2.0, 0.5]
+    assert other_rate.gain[0, 0] == pytest.approx(3.0, rel=1e-5)  # 1 + lam
+    assert other_model.gain[0, 0] == pytest.approx(3.5, rel=1e-5)  # a + lam
+    assert len(list(tmp_path.glob("design-*.npz"))) == 3
+    # a damaged entry is solved again and rewritten
+    for path in tmp_path.glob("design-*.npz"):
+        path.write_bytes(b"not a design")
+    repaired = design_observer_gain(unstable(1.0), xs, us, rate=0.5, cache=tmp_path)
+    assert solved[-1] == 0.5 and repaired.gain[0, 0] == pytest.approx(1.5, rel=1e-5)
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_the_shipped_case_study_design_is_the_solve_along_the_nominal_loop():
+    from mirrorfdi.casestudies.spacecraft import _observer
+    from mirrorfdi.observers import load_design
+
+    shipped = load_design(_observer.SHIPPED_DESIGN)
+    solved = _observer.solve_observer_design()
+    used = sc.observer_design()  # what the observers of the case study are built with
+    assert used.gain.tobytes() == shipped.gain.tobytes()
+    assert used.metric.tobytes() == shipped.metric.tobytes()
+    assert shipped.rate == solved.rate == sc.OBSERVER_RATE
+    # the interior-point method stops at a relative gap of 1e-8 (Clarabel's default): two
+    # solves on different CPUs agree to far better than 1e-6 of the gain's scale
+    scale = np.abs(solved.gain).max()
+    np.testing.assert_allclose(shipped.gain, solved.gain, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(
+        shipped.metric, solved.metric, rtol=0, atol=1e-6 * np.abs(solved.metric).max()
+    )
+    assert shipped.achieved_rate == pytest.approx(solved.achieved_rate, abs=1e-6)

@@ -274,6 +274,7 @@ def build_estimator(
     fault-free closed loop ``nominal`` (a `Trajectory` at the operating points), integrating
     records sampled every ``sample_step`` s; with the fixed features, or the learned ones
     of the `train_case` folder ``settings.trained`` (MD and GD only)."""
+    from .._core.compilation import design_cache_dir
     from ..adaptation import ElasticNet
     from ..observers import (
         AdaptiveObserver,
@@ -304,7 +305,7 @@ def build_estimator(
         obs = _kalman(case, s, sensor_scale, x_scale, case.noise_std)
         info |= {"substeps": 1}
         return CaseEstimator(case, s, decisions, obs, input_scale, sensor_scale, info, output_noise)
-    design = design_observer_gain(model, xs, us, rate=s.rate)
+    design = design_observer_gain(model, xs, us, rate=s.rate, cache=design_cache_dir())
     a, c, _ = _linearised(model, xs, us)
     fastest = max(
         float(np.abs(np.linalg.eigvals(ak - design.gain @ ck)).max()) for ak, ck in zip(a, c)

@@ -5,6 +5,8 @@ from ._adaptive import ObserverState as ObserverState
 from ._contraction import ContractionDesign as ContractionDesign
 from ._contraction import contraction_rates as contraction_rates
 from ._contraction import design_observer_gain as design_observer_gain
+from ._contraction import load_design as load_design
+from ._contraction import save_design as save_design
 from ._features import AbstractFeatures as AbstractFeatures
 from ._features import ChannelConstants as ChannelConstants
 from ._features import ChannelInputAndBias as ChannelInputAndBias

@@ -8,9 +8,17 @@ $A = \partial (f + g u)/\partial x$, $C = \partial h/\partial x$: an LMI in $(M,
 rate $\lambda$ (1/s), solved with cvxpy (Clarabel, or SCS). Among the feasible $(M, Y)$ the
 design minimises $\|Y\|_2$ with $M \preceq$ ``max_metric`` $I$, so the gain is no larger than
 the rate needs. `contraction_rates` verifies a design along any trajectory.
+
+A solve takes seconds (cvxpy's compilation of the N LMIs and the interior-point method), so
+`design_observer_gain` can keep its solutions in a folder (``cache``), keyed by the whole
+problem; `save_design` and `load_design` write and read one design.
 """
 
 import dataclasses
+import hashlib
+import os
+import threading
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -61,6 +69,54 @@ def contraction_rates(system: AbstractControlAffineSystem, metric, gain, xs, us)
     return np.asarray(rates)
 
 
+def save_design(design: ContractionDesign, path: Path) -> None:
+    """Write ``design`` to the ``.npz`` file ``path`` (atomically: a reader never sees half
+    a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # a name of this process's own: campaign workers may solve the same problem at once
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    with open(tmp, "wb") as handle:
+        np.savez(
+            handle,
+            gain=design.gain,
+            metric=design.metric,
+            rate=design.rate,
+            achieved_rate=design.achieved_rate,
+            status=design.status,
+        )
+    tmp.replace(path)
+
+
+def load_design(path: Path) -> ContractionDesign:
+    """The design `save_design` wrote to ``path``, the same floats bit for bit."""
+    with np.load(Path(path)) as data:
+        return ContractionDesign(
+            gain=np.array(data["gain"]),
+            metric=np.array(data["metric"]),
+            rate=float(data["rate"]),
+            achieved_rate=float(data["achieved_rate"]),
+            status=str(data["status"]),
+        )
+
+
+def _problem_key(a, c, rate, max_metric, solver) -> str:
+    """A digest of everything the LMI's solution depends on: the Jacobians at every sample,
+    the rate, the metric's bound, the solver and the versions of cvxpy and the solver."""
+    from importlib import metadata
+
+    digest = hashlib.sha256()
+    for name in ("cvxpy", solver.lower()):
+        try:
+            digest.update(f"{name}={metadata.version(name)};".encode())
+        except metadata.PackageNotFoundError:
+            digest.update(f"{name}=?;".encode())
+    digest.update(f"{float(rate)!r};{float(max_metric)!r};{solver};{a.shape};{c.shape}".encode())
+    digest.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    digest.update(np.ascontiguousarray(c, dtype=float).tobytes())
+    return digest.hexdigest()[:32]
+
+
 def design_observer_gain(
     system: AbstractControlAffineSystem,
     xs,
@@ -69,18 +125,37 @@ def design_observer_gain(
     rate: float,
     max_metric: float = 1e4,
     solver: str = "CLARABEL",
+    cache: Path | None = None,
 ) -> ContractionDesign:
     """Solve the LMI at the sampled states ``xs`` (N, n) and inputs ``us`` (N, m).
+
+    ``cache``: a folder where solutions are kept, keyed by the problem (the Jacobians at
+    every sample, ``rate``, ``max_metric``, ``solver`` and the solver's version): the same
+    problem is then read back, not solved again; an unreadable entry is solved again.
 
     Raises `ConfigurationError` when no constant (M, L) achieves ``rate`` at every sample
     (e.g. an unstable mode the outputs do not see), naming the solver's status.
     """
-    import cvxpy as cp
-
     validate_system(system)
     if rate < 0:
         raise ValueError(f"rate must be >= 0 (1/s), got {rate}.")
     a, c = _jacobians(system, xs, us)
+    path = None
+    if cache is not None:
+        path = Path(cache) / f"design-{_problem_key(a, c, rate, max_metric, solver)}.npz"
+        try:
+            return load_design(path)
+        except (OSError, ValueError, KeyError):  # absent, or not a whole design: solve
+            pass
+    design = _solve(system, a, c, xs, us, rate, max_metric, solver)
+    if path is not None:
+        save_design(design, path)
+    return design
+
+
+def _solve(system, a, c, xs, us, rate, max_metric, solver) -> ContractionDesign:
+    import cvxpy as cp
+
     n, p = system.n_states, system.n_outputs
     m = cp.Variable((n, n), symmetric=True)
     y = cp.Variable((n, p))

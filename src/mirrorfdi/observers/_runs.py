@@ -78,6 +78,7 @@ class ObserverRun(eqx.Module):
         return self
 
 
+@eqx.filter_jit  # one program, not each operation dispatched over the N samples
 def _along(system, observer, t, state, y, u, missing) -> ObserverRun:
     def one(s, y_k, u_k):
         fa_hat, fs_hat = observer.estimates(system, s, u_k)

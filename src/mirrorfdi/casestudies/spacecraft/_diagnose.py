@@ -350,10 +350,13 @@ def diagnose(
         design, xs, vs, rates = _contraction_along(model, tel.t, tel.y, est.inputs(tel.u, speeds))
         contraction = {"design_rate": OBSERVER_RATE, "min_along_file": float(rates.min())}
         if rates.min() < MIN_CONTRACTION_SHARE * OBSERVER_RATE:
+            from ..._core.compilation import design_cache_dir
             from ...observers import design_observer_gain
 
             say("designing the observer's gain along the file (its wheels spin fast)")
-            redesign = design_observer_gain(model, xs, vs, rate=OBSERVER_RATE)
+            redesign = design_observer_gain(
+                model, xs, vs, rate=OBSERVER_RATE, cache=design_cache_dir()
+            )
             est = dataclasses.replace(est, design=redesign)
             contraction["redesigned_min_along_file"] = redesign.achieved_rate
 

@@ -62,20 +62,52 @@ FEATURES = ("learned", "fixed")
 TRAINED_DIR = Path(__file__).resolve().parent / "trained"
 
 
+#: The contraction design at `OBSERVER_RATE` along the nominal closed loop, shipped with the
+#: package (`write_observer_design` solves and writes it; tests/test_observers.py solves it
+#: again and compares), so that a process reads it instead of spending 3 to 4 s on the
+#: nominal run and the LMI.
+SHIPPED_DESIGN = Path(__file__).resolve().parent / "design" / "contraction.npz"
+
+
 def observer_design(rate: float = OBSERVER_RATE):
     """The contraction design (constant M, L) of the observer at ``rate`` (1/s), imposed every
-    2 s along the nominal closed loop (solved once per rate and kept)."""
+    2 s along the nominal closed loop: the shipped one at `OBSERVER_RATE`, else solved (once
+    per process, and kept in `design_cache_dir` between processes)."""
     return _observer_design(float(rate))  # one cache entry whether rate is given or not
 
 
 @functools.cache
 def _observer_design(rate: float):
+    from ...observers import load_design
+
+    if rate == OBSERVER_RATE and SHIPPED_DESIGN.is_file():
+        design = load_design(SHIPPED_DESIGN)
+        if design.rate == rate:
+            return design
+    from ..._core.compilation import design_cache_dir
+
+    return solve_observer_design(rate, cache=design_cache_dir())
+
+
+def solve_observer_design(rate: float = OBSERVER_RATE, cache: Path | None = None):
+    """`observer_design` solved afresh: the LMI imposed every 2 s along the nominal closed
+    loop of `Spacecraft()` (``cache``: `design_observer_gain`'s)."""
     from ...observers import design_observer_gain
 
     from . import nominal_samples
 
     samples = nominal_samples(sample_step=2.0)
-    return design_observer_gain(Spacecraft(), samples.x, samples.u_cmd, rate=rate)
+    return design_observer_gain(
+        Spacecraft(), samples.x, samples.u_cmd, rate=float(rate), cache=cache
+    )
+
+
+def write_observer_design(path: Path = SHIPPED_DESIGN) -> None:
+    """Solve the design at `OBSERVER_RATE` and write it where the package ships it (after a
+    change of the model, the controller or the nominal run)."""
+    from ...observers import save_design
+
+    save_design(solve_observer_design(OBSERVER_RATE), path)
 
 
 def observer(
