@@ -19,6 +19,10 @@ Weights = Float[Array, "n_features n_channels"]
 #: most 17 steps over alpha in [1e-3, 1], beta xi in [0.1, 5], eps in [1e-12, 1] and
 #: |theta| in [1e-8, 1e3], the hardest next to the kink |theta| = alpha.
 NEWTON_STEPS = 40
+#: The elastic net's Newton stops on a column whose residual |g(rho) - |theta_j|| is within
+#: this many times |theta_j| (8 roundings of float64): g is computed to about that, so
+#: further steps would follow its rounding, not the root.
+RESIDUAL_FLOOR = 8 * 2.220446049250313e-16
 
 
 class AbstractMirrorMap(eqx.Module):
@@ -146,20 +150,24 @@ class ElasticNet(AbstractMirrorMap):
         smooth = self.eps > 0
 
         def step(carry):
-            i, rho, _ = carry
+            i, rho, _, _ = carry
             s = jnp.sqrt(rho**2 + self.eps)
             s = jnp.where(s > 0, s, 1.0)  # eps = 0 keeps rho0, where s is not needed
             g = rho * (b + self.alpha / s) - norm
             delta = jnp.where(smooth, g / (b + self.alpha * self.eps / s**3), 0.0)
-            return i + 1, rho - delta, delta
+            return i + 1, rho - delta, delta, g
 
         def unconverged(carry):
-            # Monotone from below: once no column moves by more than rounding, it has
-            # converged (most calls take a few steps; NEWTON_STEPS bounds the rest).
-            i, rho, delta = carry
-            return (i < NEWTON_STEPS) & jnp.any(jnp.abs(delta) > 1e-15 * rho)
+            # Monotone from below: a column has converged once its step is below rounding
+            # of rho, or once its residual g is at the rounding floor of |theta_j| (below
+            # that the steps only chase the rounding of g: for an inactive column, rho far
+            # below |theta_j|, the relative test alone never passes). Most calls take a few
+            # steps; NEWTON_STEPS bounds the rest.
+            i, rho, delta, g = carry
+            moving = (jnp.abs(delta) > 1e-15 * rho) & (jnp.abs(g) > RESIDUAL_FLOOR * norm)
+            return (i < NEWTON_STEPS) & jnp.any(moving)
 
-        first = step((0, rho0, None))
+        first = step((0, rho0, None, None))
         rho = jax.lax.while_loop(unconverged, step, first)[1]
         direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
         return direction[None, :] * theta
