@@ -12,7 +12,6 @@ justify.
 """
 
 import numpy as np
-from scipy import stats
 
 
 def proportion_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -21,6 +20,8 @@ def proportion_interval(k: int, n: int, level: float = 0.95) -> tuple[float, flo
         raise ValueError(f"expected 0 <= k <= n, got k = {k}, n = {n}.")
     if n == 0:
         return (float("nan"), float("nan"))
+    from scipy import stats  # here: importing scipy.stats costs a command 0.5 to 1.5 s
+
     ci = stats.binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="exact")
     return (float(ci.low), float(ci.high))
 
@@ -30,6 +31,8 @@ def rate_interval(k: int, exposure: float, level: float = 0.95) -> tuple[float, 
     when the exposure is in hours)."""
     if k < 0 or not exposure > 0:
         raise ValueError(f"expected k >= 0 events over an exposure > 0, got {k} and {exposure}.")
+    from scipy import stats
+
     a = 1.0 - level
     low = stats.chi2.ppf(a / 2, 2 * k) / 2 if k > 0 else 0.0
     high = stats.chi2.ppf(1 - a / 2, 2 * k + 2) / 2
