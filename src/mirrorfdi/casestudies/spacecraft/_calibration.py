@@ -10,9 +10,11 @@ spacecraft calibrate once.
 """
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,7 @@ PLANT_TOLERANCE = {
 #: The manoeuvre of a run: the case study's reference with its amplitudes scaled by
 #: U[0.5, 1.5] per axis and uniform phases, as for the learned features' training data.
 REFERENCE_SCALE = (0.5, 1.5)
-#: The layout of a cached calibration: raise it when what `_diagnose` stores changes.
+#: The layout of a cached calibration: raise it when what `calibrate` stores changes.
 CACHE_FORMAT = 1
 #: The wheel-speed range of the calibration runs is the file's, rounded up to this (rad/s:
 #: 100 rpm), and the noise the file's, to the nearest of 10 steps per decade, so that the
@@ -213,3 +215,63 @@ def save_cached(cache: Path | None, key: str, entry: dict) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(entry, indent=2) + "\n")
     tmp.replace(path)  # a reader never sees half a file
+
+
+#: The wheels' effectiveness estimates a calibration is made for, by where they come from.
+WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_speed"}
+
+
+def start_calibration_runs(
+    plan: CalibrationPlan | None, method: str, trained: Path | None, cache: Path | None, pool
+) -> list[Future] | None:
+    """The simulations of ``plan``'s runs, started in ``pool`` (`calibration_run`, in
+    order); None when there is no plan or the ``cache`` holds its calibration already. A
+    diagnosis starts them first, so that they run while its observer is checked and built."""
+    if plan is None or load_cached(cache, plan.key(method, trained)) is not None:
+        return None
+    return [pool.submit(calibration_run, plan, i) for i in range(plan.runs)]
+
+
+def calibrate(est, plan: CalibrationPlan, cache, say, pool=None, simulations=None):
+    """The `Calibration` of each wheel source of ``plan`` ({"observer": ..., "wheel speeds":
+    ...} when the runs have wheel speeds; the sensor channels are the estimator's in both),
+    from the ``cache`` when it holds them, and whether they were cached. The peaks and
+    thresholds are the generic diagnosis's (`mirrorfdi.diagnosis.fault_free_peaks`, each run
+    observed in a thread of ``pool``), the wheels' pooled (`pool_wheels`). ``simulations``:
+    the runs' futures from `start_calibration_runs` in the same ``pool`` (submitted before
+    any observation, so that none waits on a run queued behind it), or None to simulate
+    each run where it is observed."""
+    from ...decisions import fdi_statistics
+    from ...diagnosis import fault_free_peaks, thresholds_of
+    from ._reproduce import SETTINGS, threshold_floor
+
+    key = plan.key(est.method, est.trained)
+    entry = load_cached(cache, key)
+    cached = entry is not None
+    if entry is None:
+        drawn = [None] * plan.runs
+
+        def record(i):
+            say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
+            run = calibration_run(plan, i) if simulations is None else simulations[i].result()
+            made, drawn[i] = run
+            return made
+
+        def statistics(_record, r):
+            return {
+                source: fdi_statistics(r[name], r["fs_hat"])
+                for source, name in WHEEL_SOURCES.items()
+                if name in r
+            }
+
+        records = [functools.partial(record, i) for i in range(plan.runs)]
+        peaks = fault_free_peaks(records, est.observe, statistics, SETTINGS, pool=pool)
+        peaks = {source: p.tolist() for source, p in peaks.items()}
+        entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
+        save_cached(cache, key, entry)
+    floor = threshold_floor(est.model)
+    calibrations = {
+        source: thresholds_of(pool_wheels(np.asarray(p, dtype=float)), SETTINGS, floor)
+        for source, p in entry["peaks"].items()
+    }
+    return calibrations, cached

@@ -9,7 +9,6 @@ match the file (`_calibration`), which the report describes.
 """
 
 import dataclasses
-import functools
 import json
 import math
 from collections.abc import Callable
@@ -22,13 +21,12 @@ import numpy as np
 
 from ..._core.errors import DivergenceError
 from ._calibration import (
+    WHEEL_SOURCES,
     WHEEL_SPEED_GRID,
     CalibrationPlan,
-    calibration_run,
-    load_cached,
+    calibrate,
     noise_grid,
-    pool_wheels,
-    save_cached,
+    start_calibration_runs,
 )
 from ._diagnosis_report import diagnosis_report
 from ._reproduce import (
@@ -38,12 +36,10 @@ from ._reproduce import (
     METHODS,
     NOISE_STD,
     SAVED_ESTIMATES,
-    SETTINGS,
     channels,
     decide,
     evaluate,
     method_observer,
-    threshold_floor,
 )
 from ._telemetry import (
     WHEEL_SPEED,
@@ -196,49 +192,6 @@ def _thresholds_from_file(path: Path, method: str, names) -> np.ndarray:
 
 
 #: The eta_hat each wheel statistic comes from, by the name of its wheel decisions.
-WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_speed"}
-
-
-def _calibrate(est, plan, cache, say, pool=None):
-    """The `Calibration` of each wheel source of ``plan`` ({"observer": ..., "wheel speeds":
-    ...} when the runs have wheel speeds; the sensor channels are the estimator's in both),
-    from the cache when it holds them, and whether they were cached. The peaks and
-    thresholds are the generic diagnosis's (`mirrorfdi.diagnosis.fault_free_peaks`, each run
-    simulated and observed in a thread of ``pool``), the wheels' pooled (`pool_wheels`)."""
-    from ...decisions import fdi_statistics
-    from ...diagnosis import fault_free_peaks, thresholds_of
-
-    key = plan.key(est.method, est.trained)
-    entry = load_cached(cache, key)
-    cached = entry is not None
-    if entry is None:
-        drawn = [None] * plan.runs
-
-        def record(i):
-            say(f"calibrating: fault-free run {i + 1} of {plan.runs} ({plan.horizon:g} s)")
-            made, drawn[i] = calibration_run(plan, i)
-            return made
-
-        def statistics(_record, r):
-            return {
-                source: fdi_statistics(r[name], r["fs_hat"])
-                for source, name in WHEEL_SOURCES.items()
-                if name in r
-            }
-
-        records = [functools.partial(record, i) for i in range(plan.runs)]
-        peaks = fault_free_peaks(records, est.observe, statistics, SETTINGS, pool=pool)
-        peaks = {source: p.tolist() for source, p in peaks.items()}
-        entry = {"plan": plan.to_json(), "method": est.method, "peaks": peaks, "runs": drawn}
-        save_cached(cache, key, entry)
-    floor = threshold_floor(est.model)
-    calibrations = {
-        source: thresholds_of(pool_wheels(np.asarray(p, dtype=float)), SETTINGS, floor)
-        for source, p in entry["peaks"].items()
-    }
-    return calibrations, cached
-
-
 def diagnose(
     path: Path,
     out: Path,
@@ -345,43 +298,53 @@ def diagnose(
         trained=trained,
         measurement_std=np.repeat(np.asarray(noise, dtype=float), 3),
     )
-    contraction = None
-    if method in ("md", "gd"):
-        design, xs, vs, rates = _contraction_along(model, tel.t, tel.y, est.inputs(tel.u, speeds))
-        contraction = {"design_rate": OBSERVER_RATE, "min_along_file": float(rates.min())}
-        if rates.min() < MIN_CONTRACTION_SHARE * OBSERVER_RATE:
-            from ..._core.compilation import design_cache_dir
-            from ...observers import design_observer_gain
-
-            say("designing the observer's gain along the file (its wheels spin fast)")
-            redesign = design_observer_gain(
-                model, xs, vs, rate=OBSERVER_RATE, cache=design_cache_dir()
-            )
-            est = dataclasses.replace(est, design=redesign)
-            contraction["redesigned_min_along_file"] = redesign.achieved_rate
-
-    out.mkdir(parents=True, exist_ok=True)
+    plan = None
+    if thresholds is None:
+        plan = CalibrationPlan(
+            n_samples=len(tel.t),
+            every=every,
+            control_every=control_every,
+            attitude_noise=noise_std if noise_std is not None else noise_grid(estimated[0]),
+            rate_noise=noise_std if noise_std is not None else noise_grid(estimated[1]),
+            wheel_speed_max=speed_max,
+            runs=calibration_runs,
+            wheel_speed_noise=speed_noise,
+        )
     threshold = None
     if thresholds is not None:  # read before any observation, to refuse a wrong file first
         threshold = _thresholds_from_file(thresholds, method, names)
-    plan, calibrations, cached = None, {}, False
-    est.observer(tel.y[0])  # its observer built here once, not by two threads at once
-    # the file is observed while the calibration runs are simulated and observed
+    calibrations, cached = {}, False
     with ThreadPoolExecutor(observation_threads()) as pool:
+        # the calibration runs are simulated while the observer is checked and built
+        simulations = start_calibration_runs(plan, est.method, est.trained, calibration_cache, pool)
+        try:
+            contraction = None
+            if method in ("md", "gd"):
+                design, xs, vs, rates = _contraction_along(
+                    model, tel.t, tel.y, est.inputs(tel.u, speeds)
+                )
+                contraction = {"design_rate": OBSERVER_RATE, "min_along_file": float(rates.min())}
+                if rates.min() < MIN_CONTRACTION_SHARE * OBSERVER_RATE:
+                    from ..._core.compilation import design_cache_dir
+                    from ...observers import design_observer_gain
+
+                    say("designing the observer's gain along the file (its wheels spin fast)")
+                    redesign = design_observer_gain(
+                        model, xs, vs, rate=OBSERVER_RATE, cache=design_cache_dir()
+                    )
+                    est = dataclasses.replace(est, design=redesign)
+                    contraction["redesigned_min_along_file"] = redesign.achieved_rate
+            out.mkdir(parents=True, exist_ok=True)
+            est.observer(tel.y[0])  # its observer built here once, not by two threads at once
+        except BaseException:
+            for f in simulations or ():  # what has not started is not needed any more
+                f.cancel()
+            raise
+        # the file is observed while the calibration runs are observed
         say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
         observed = pool.submit(est.observe, tel.t, tel.y, tel.u, speeds)
-        if thresholds is None:
-            plan = CalibrationPlan(
-                n_samples=len(tel.t),
-                every=every,
-                control_every=control_every,
-                attitude_noise=noise_std if noise_std is not None else noise_grid(estimated[0]),
-                rate_noise=noise_std if noise_std is not None else noise_grid(estimated[1]),
-                wheel_speed_max=speed_max,
-                runs=calibration_runs,
-                wheel_speed_noise=speed_noise,
-            )
-            calibrations, cached = _calibrate(est, plan, calibration_cache, say, pool)
+        if plan is not None:
+            calibrations, cached = calibrate(est, plan, calibration_cache, say, pool, simulations)
         r = observed.result()
     balance = None
     tachometers = False  # may the wheel decisions rest on the wheel speeds?
