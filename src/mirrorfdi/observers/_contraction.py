@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import os
 import threading
+import zipfile
 from pathlib import Path
 
 import jax
@@ -145,8 +146,8 @@ def design_observer_gain(
         path = Path(cache) / f"design-{_problem_key(a, c, rate, max_metric, solver)}.npz"
         try:
             return load_design(path)
-        except (OSError, ValueError, KeyError):  # absent, or not a whole design: solve
-            pass
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # absent, or not a whole design: solved again
     design = _solve(system, a, c, xs, us, rate, max_metric, solver)
     if path is not None:
         save_design(design, path)

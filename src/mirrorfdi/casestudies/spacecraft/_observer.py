@@ -63,7 +63,7 @@ TRAINED_DIR = Path(__file__).resolve().parent / "trained"
 
 
 #: The contraction design at `OBSERVER_RATE` along the nominal closed loop, shipped with the
-#: package (`write_observer_design` solves and writes it; tests/test_observers.py solves it
+#: package (`write_observer_design` solves and writes it; tests/test_contraction.py solves it
 #: again and compares), so that a process reads it instead of spending 3 to 4 s on the
 #: nominal run and the LMI.
 SHIPPED_DESIGN = Path(__file__).resolve().parent / "design" / "contraction.npz"
