@@ -217,7 +217,7 @@ def save_cached(cache: Path | None, key: str, entry: dict) -> None:
     tmp.replace(path)  # a reader never sees half a file
 
 
-#: The wheels' effectiveness estimates a calibration is made for, by where they come from.
+#: The eta_hat each wheel statistic comes from, by the name of its wheel decisions.
 WHEEL_SOURCES = {"observer": "eta_hat_observer", "wheel speeds": "eta_hat_wheel_speed"}
 
 

@@ -191,7 +191,6 @@ def _thresholds_from_file(path: Path, method: str, names) -> np.ndarray:
         ) from err
 
 
-#: The eta_hat each wheel statistic comes from, by the name of its wheel decisions.
 def diagnose(
     path: Path,
     out: Path,
