@@ -253,3 +253,30 @@ def test_the_dual_law_is_the_primal_law_in_the_dual_variables(
                 rtol=1e-10,
                 atol=1e-10,
             )
+
+
+def test_the_elastic_nets_newton_converges_everywhere_before_its_bound():
+    """Every column stops by the convergence test, never by `NEWTON_STEPS`, over a grid of
+    the parameters and of |theta| from far inside the ball of radius alpha (inactive columns,
+    whose rho is far below |theta|: before the residual test they always ran all 40 steps)
+    through the kink to far outside; and the weights found invert grad psi."""
+    from mirrorfdi.adaptation._mirror_maps import NEWTON_STEPS
+
+    alpha, beta, eps = np.meshgrid(
+        [1e-3, 1e-2, 1.0], [0.1, 1.0, 5.0], [1e-12, 1e-8, 1e-4, 1.0], indexing="ij"
+    )
+    params = [jnp.asarray(a.ravel()) for a in (alpha, beta, eps)]
+
+    def steps_and_error(a, b, e, norm):
+        mm = ElasticNet(alpha=a, beta=b, eps=e, xi=[1.0])
+        rho, steps = mm.radius(norm[None])
+        theta = jnp.stack([norm, jnp.zeros(())])[:, None]  # one column of norm |theta|
+        back = mm.grad_potential(mm.grad_conjugate(theta))
+        return steps, jnp.max(jnp.abs(back - theta)) / (1.0 + norm), rho[0]
+
+    for scale in (1e-6, 0.5, 1.0 - 1e-9, 1.0 + 1e-9, 2.0, 1e3):
+        norms = params[0] * scale  # |theta| / alpha = scale
+        steps, error, rho = jax.jit(jax.vmap(steps_and_error))(*params, norms)
+        assert int(steps.max()) < NEWTON_STEPS, scale
+        assert float(error.max()) < 1e-13, scale  # rounding of |theta| times a few steps
+        assert bool(jnp.all(rho >= 0.0))

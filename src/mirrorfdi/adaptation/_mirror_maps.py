@@ -142,9 +142,17 @@ class ElasticNet(AbstractMirrorMap):
         variable lies inside the ball of radius $\alpha$ is exactly zero. With
         $\epsilon > 0$, $g$ is increasing and concave on $\rho \ge 0$, and the
         soft-threshold lies below the root ($g$ there is at most $\|\theta_j\|$), so Newton's
-        steps from it increase monotonically to the root (until no column moves by more
-        than rounding, at most `NEWTON_STEPS`)."""
+        steps from it increase monotonically to the root (until every column has converged,
+        `radius`; at most `NEWTON_STEPS`)."""
         norm = jnp.sqrt(jnp.sum(theta**2, axis=0))
+        rho, _ = self.radius(norm)
+        direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
+        return direction[None, :] * theta
+
+    def radius(self, norm: Float[Array, " n_channels"]):
+        r"""Per column, the root $\rho$ of $g(\rho) = \|\theta_j\|$ (``norm``) that
+        `grad_conjugate` takes, and the number of Newton steps taken (for all columns
+        together: the loop runs until the last one has converged)."""
         b = self.beta * self.xi
         rho0 = jnp.maximum(norm - self.alpha, 0.0) / b
         smooth = self.eps > 0
@@ -167,10 +175,8 @@ class ElasticNet(AbstractMirrorMap):
             moving = (jnp.abs(delta) > 1e-15 * rho) & (jnp.abs(g) > RESIDUAL_FLOOR * norm)
             return (i < NEWTON_STEPS) & jnp.any(moving)
 
-        first = step((0, rho0, None, None))
-        rho = jax.lax.while_loop(unconverged, step, first)[1]
-        direction = jnp.where(norm > 0, rho / jnp.where(norm > 0, norm, 1.0), 0.0)
-        return direction[None, :] * theta
+        steps, rho, _, _ = jax.lax.while_loop(unconverged, step, step((0, rho0, None, None)))
+        return rho, steps
 
     def hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
         s = self._s(w)
