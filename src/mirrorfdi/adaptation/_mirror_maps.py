@@ -15,9 +15,10 @@ from jaxtyping import Array, Float
 
 Weights = Float[Array, "n_features n_channels"]
 #: Newton steps of the generic `AbstractMirrorMap.grad_conjugate`, and of the elastic net's
-#: scalar equation, which converges from below, monotonically: to 1e-15 of |theta| in at
-#: most 17 steps over alpha in [1e-3, 1], beta xi in [0.1, 5], eps in [1e-12, 1] and
-#: |theta| in [1e-8, 1e3], the hardest next to the kink |theta| = alpha.
+#: scalar equation, which converges from below, monotonically: in at most 18 steps over
+#: alpha in [1e-3, 1], beta xi in [0.1, 5], eps in [1e-12, 1] and |theta| in [1e-8, 1e3]
+#: (`ElasticNet.radius`'s stopping test), the hardest next to the kink |theta| = alpha with
+#: eps = 1e-12.
 NEWTON_STEPS = 40
 #: The elastic net's Newton stops on a column whose residual |g(rho) - |theta_j|| is within
 #: this many times |theta_j| (8 roundings of float64): g is computed to about that, so
