@@ -18,8 +18,12 @@ def compilation_cache_dir() -> Path:
     always safe."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "mirrorfdi" / "jax"
+    return _user_cache() / "jax"
+
+
+def _user_cache() -> Path:
+    """``$XDG_CACHE_HOME/mirrorfdi`` (``~/.cache/mirrorfdi`` by default)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mirrorfdi"
 
 
 def design_cache_dir() -> Path | None:
@@ -35,8 +39,7 @@ def design_cache_dir() -> Path | None:
 def _designs_dir() -> Path:
     if os.environ.get("MIRRORFDI_DESIGN_CACHE_DIR"):
         return Path(os.environ["MIRRORFDI_DESIGN_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "mirrorfdi" / "designs"
+    return _user_cache() / "designs"
 
 
 def configure_process() -> None:
