@@ -83,7 +83,7 @@ def test_a_kept_design_is_read_back_only_for_the_same_problem(tmp_path, monkeypa
     assert not list(tmp_path.glob("*.tmp"))
 
 
-def test_the_shipped_case_study_design_is_the_solve_along_the_nominal_loop():
+def test_the_shipped_case_study_design_contracts_at_its_rate_along_the_nominal_loop():
     from mirrorfdi.casestudies.spacecraft import _observer
     from mirrorfdi.observers import load_design
 
@@ -93,11 +93,16 @@ def test_the_shipped_case_study_design_is_the_solve_along_the_nominal_loop():
     assert used.gain.tobytes() == shipped.gain.tobytes()
     assert used.metric.tobytes() == shipped.metric.tobytes()
     assert shipped.rate == solved.rate == sc.OBSERVER_RATE
-    # the interior-point method stops at a relative gap of 1e-8 (Clarabel's default): two
-    # solves on different CPUs agree to far better than 1e-6 of the gain's scale
-    scale = np.abs(solved.gain).max()
-    np.testing.assert_allclose(shipped.gain, solved.gain, rtol=0, atol=1e-6 * scale)
-    np.testing.assert_allclose(
-        shipped.metric, solved.metric, rtol=0, atol=1e-6 * np.abs(solved.metric).max()
+    # what the design is for: along the nominal loop's samples the shipped (M, L) contract
+    # at the design rate (the LMI holds to Clarabel's gap of 1e-8 relative; on a model
+    # whose inertia is 5 % off they contract at 4.999993 1/s, and this fails)
+    samples = sc.nominal_samples(sample_step=2.0)
+    rates = contraction_rates(
+        sc.Spacecraft(), shipped.metric, shipped.gain, samples.x, samples.u_cmd
     )
+    assert rates.min() >= sc.OBSERVER_RATE * (1 - 1e-6)
+    # The gains themselves are not compared: the LMI's solutions are many, and the one an
+    # interior-point solve ends at moves with rounding (on this CPU, solves for inertias of
+    # 1.01 and 1.001 times the model's were 3e-5 and 3e-3 of the gain's scale from the
+    # shipped file, and a solve of the model itself 2e-5). The rate is what is unique.
     assert shipped.achieved_rate == pytest.approx(solved.achieved_rate, abs=1e-6)
