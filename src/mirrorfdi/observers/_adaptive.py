@@ -6,6 +6,8 @@ $\hat f_a = W_a^T\phi_a(\hat x, u)$, $\hat f_s = W_s^T\phi_s(\hat x, u)$, with $
 moved by `mirrorfdi.adaptation.weight_rate` on $z = G_f(\hat x)^T M L r$ and $E^T r$.
 """
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -15,6 +17,9 @@ from .._core.errors import ConfigurationError, ShapeError
 from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
+
+#: The most RK4 steps a ``step_share`` observer takes over one sample interval.
+MAX_STEPS = 256
 
 
 class ObserverState(eqx.Module):
@@ -47,6 +52,12 @@ class AdaptiveObserver(AbstractObserver):
     ``substeps`` RK4 steps integrate each sample interval: the elastic-net law is stiff where
     a weight crosses the scale $\sqrt\epsilon$ (its curvature changes by
     $\alpha/(\beta\sqrt\epsilon)$ there), and one step per sample may not resolve it.
+    ``step_share`` (None: a fixed ``substeps``) makes the count follow that stiffness sample
+    by sample: each interval takes the fewest steps, at least ``substeps``, whose length
+    $h$ keeps $h\,\lambda \le$ ``step_share`` for the sensor law's rate $\lambda$
+    (`fastest_rate`) at the interval's start, at the Euler prediction of its end, and at
+    its end (an interval whose end asks for more steps than it took is integrated again
+    with as many).
 
     ``dual``: integrate the last layers in the dual variables $\Theta = \nabla\psi(W)$
     (`mirrorfdi.adaptation.dual_rate`, $W = \nabla\psi^*(\Theta)$): the same law in other
@@ -80,6 +91,7 @@ class AdaptiveObserver(AbstractObserver):
     warmup: Float[Array, ""]
     substeps: int = eqx.field(static=True)
     dual: bool = eqx.field(static=True)
+    step_share: float | None = eqx.field(static=True)
 
     def __init__(
         self,
@@ -103,6 +115,7 @@ class AdaptiveObserver(AbstractObserver):
         substeps: int = 1,
         warmup=0.0,
         dual: bool = False,
+        step_share: float | None = None,
     ):
         self.gain = jnp.asarray(gain, dtype=float)
         n = self.gain.shape[0]
@@ -127,6 +140,14 @@ class AdaptiveObserver(AbstractObserver):
         if self.warmup.shape != () or not bool(self.warmup >= 0.0):  # False for NaN too
             raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
         self.dual = bool(dual)
+        if step_share is not None and not (
+            isinstance(step_share, (int, float)) and 0.0 < step_share < math.inf
+        ):
+            raise ValueError(
+                f"step_share must be a positive number (h times the fastest rate per RK4 "
+                f"step) or None, got {step_share!r}."
+            )
+        self.step_share = None if step_share is None else float(step_share)
 
     def init(self, system, t0) -> ObserverState:
         wa_shape = (self.actuator_features.n_features, system.n_actuator_faults)
@@ -218,19 +239,83 @@ class AdaptiveObserver(AbstractObserver):
             x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
         )
 
+    def fastest_rate(self, system, state: ObserverState, u) -> Float[Array, ""]:
+        r"""The sensor law's fastest rate (1/s), the stiffness that sets the step.
+
+        Sensor channel $j$'s estimate $\hat f_{s,j} = w_j^T\phi_s$ moves at
+        $\gamma_j\,\tilde\phi_j^T K_j^{-1}\tilde\phi_j\,(E^T r)_j/\nu$ ($\tilde\phi_j$
+        the features its mask keeps, $\nu$ the normaliser), and $r$ falls by $E\hat f_s$,
+        so the estimates feed back on themselves through $D\,E^TE$ with
+        $D = \mathrm{diag}(\gamma_j\tilde\phi_j^T K_j^{-1}\tilde\phi_j/\nu)$; this is its
+        Gershgorin bound $\max_j D_{jj}\sum_i |(E^TE)_{ji}|$. On the case study's Scenario
+        B it is within 6 1/s of the spectral radius of the whole field's Jacobian, from 8
+        to 800 1/s (docs/adaptation.md). The actuator law closes its loop through the
+        state's integration, and adds no such first-order mode."""
+        phi = self.sensor_features(state.x_hat, u)
+        _, ws = self.weights(state)
+        kept = jnp.broadcast_to(phi[:, None], ws.shape)
+        if self.sensor_mask is not None:
+            kept = self.sensor_mask * kept
+        d = self.gamma_s * jnp.sum(kept * self.sensor_map.inverse_hessian_vector_product(ws, kept), 0)
+        if self.normalisation is not None:
+            d = d / (1.0 + jnp.sum(phi**2) / self.normalisation**2)
+        ete = system.sensor_fault_matrix().T @ system.sensor_fault_matrix()
+        return jnp.max(d * jnp.sum(jnp.abs(ete), axis=1))
+
     def step(self, system, state: ObserverState, t, y, u, dt) -> ObserverState:
-        """``substeps`` RK4 steps over $[t, t + dt)$ with $y$ and $u$ held."""
-        h = dt / self.substeps
+        """RK4 steps over $[t, t + dt)$ with $y$ and $u$ held: ``substeps`` of them, or with
+        a ``step_share`` as many as the sensor law's stiffness asks (at least ``substeps``,
+        at most `MAX_STEPS`)."""
+        return self.counted_step(system, state, t, y, u, dt)[0]
+
+    def counted_step(self, system, state: ObserverState, t, y, u, dt):
+        """`step`, and the number of RK4 steps it took, repeats included (an int array)."""
         # A step adapts when its midpoint is past the warm-up: a warm-up of whole samples
         # then ends on the same sample however a sample interval is split into steps.
         adapt = jnp.where(t + 0.5 * dt >= state.adapt_from, 1.0, 0.0)
 
-        def one(i, s):
-            return RK4().step(lambda _t, s_: self.rates(system, s_, y, u, adapt), t + i * h, s, h)
+        def integrate(n):
+            h = dt / n
 
-        if self.substeps == 1:
-            return one(0, state)
-        return jax.lax.fori_loop(0, self.substeps, one, state)
+            def one(i, s):
+                return RK4().step(
+                    lambda _t, s_: self.rates(system, s_, y, u, adapt), t + i * h, s, h
+                )
+
+            if isinstance(n, int) and n == 1:
+                return one(0, state)
+            return jax.lax.fori_loop(0, n, one, state)
+
+        if self.step_share is None:
+            return integrate(self.substeps), jnp.asarray(self.substeps)
+
+        def needed(s):
+            # frozen last layers (the warm-up) add no fast mode; a non-finite state keeps
+            # the floor, and the run's divergence check reports it
+            n = jnp.ceil(adapt * dt * self.fastest_rate(system, s, u) / self.step_share)
+            n = jnp.where(jnp.isfinite(n), n, self.substeps)
+            return jnp.clip(n, self.substeps, MAX_STEPS).astype(int)
+
+        def short(carry):
+            taken, _, asked, _ = carry
+            return asked > taken
+
+        def again(carry):
+            _, _, asked, total = carry
+            s = integrate(asked)
+            return asked, s, jnp.maximum(asked, needed(s)), total + asked
+
+        # The start alone misses an interval that turns stiff within itself (a sensor fault
+        # that starts moves inactive weights into the fast range in a fraction of it), so
+        # the count also covers the Euler prediction of the interval's end.
+        predicted = jax.tree.map(
+            lambda a, b: a + dt * b, state, self.rates(system, state, y, u, adapt)
+        )
+        first = jnp.maximum(needed(state), needed(predicted))
+        s = integrate(first)
+        carry = (first, s, jnp.maximum(first, needed(s)), first)
+        _, s, _, total = jax.lax.while_loop(short, again, carry)
+        return s, total
 
 
 def _mask(name, mask):

@@ -49,6 +49,9 @@ OBSERVER_DEFAULTS = {
     # (docs/adaptation.md, benchmarks/dual_form.py)
     "dual": True,
     "substeps": 2,
+    # a fixed step count at 1 kHz (`AdaptiveObserver`'s step_share: a count that follows the
+    # sensor law's stiffness, what `mirrorfdi diagnose` runs on telemetry)
+    "step_share": None,
     # s: five time constants of the contraction design, so that the weights do not learn
     # the observer's initial attitude error (a yaw offset and a yaw-sensor bias look alike)
     "warmup": 5.0 / OBSERVER_RATE,
@@ -218,6 +221,7 @@ def observer(
         substeps=p["substeps"],
         warmup=p["warmup"],
         dual=p["dual"],
+        step_share=p["step_share"],
     )
 
 
