@@ -256,7 +256,8 @@ class AdaptiveObserver(AbstractObserver):
         kept = jnp.broadcast_to(phi[:, None], ws.shape)
         if self.sensor_mask is not None:
             kept = self.sensor_mask * kept
-        d = self.gamma_s * jnp.sum(kept * self.sensor_map.inverse_hessian_vector_product(ws, kept), 0)
+        curvature = self.sensor_map.inverse_hessian_vector_product(ws, kept)
+        d = self.gamma_s * jnp.sum(kept * curvature, axis=0)
         if self.normalisation is not None:
             d = d / (1.0 + jnp.sum(phi**2) / self.normalisation**2)
         ete = system.sensor_fault_matrix().T @ system.sensor_fault_matrix()
