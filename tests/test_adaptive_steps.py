@@ -6,6 +6,7 @@ steps: the count it takes must be the one its rule names, including an interval 
 stiff within itself.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,6 +25,11 @@ def case():
     system = sc.Spacecraft()
     observer = sc.observer(system, "md", "fixed", substeps=1, step_share=0.5)
     return system, observer
+
+
+@eqx.filter_jit  # one program per observer structure, not each operation dispatched
+def _step(observer, system, state, y, u):
+    return observer.counted_step(system, state, 1.0, y, u, DT)
 
 
 def _state(observer, system, ws):
@@ -76,16 +82,16 @@ def test_a_non_stiff_interval_takes_the_floor_and_a_stiff_one_as_many_steps_as_t
     assert _count(system, observer, idle, u) == 1
     single = sc.observer(system, "md", "fixed", substeps=1)
     _assert_same(
-        observer.step(system, idle, 1.0, y0, u, DT), single.step(system, idle, 1.0, y0, u, DT)
+        _step(observer, system, idle, y0, u)[0], _step(single, system, idle, y0, u)[0]
     )
     # weights active at the start: ceil(DT * 728 / 0.5) = 15 steps, and the end asks no more
     active = _state(observer, system, jnp.full((1, 3), 1e-3))
     n = _count(system, observer, active, u)
     assert n > 4
     y = system.output(active.x_hat, jnp.full(3, 1e-3))
-    fixed = sc.observer(system, "md", "fixed", substeps=n).step(system, active, 1.0, y, u, DT)
+    fixed = _step(sc.observer(system, "md", "fixed", substeps=n), system, active, y, u)[0]
     assert _count(system, observer, fixed, u) <= n
-    _assert_same(observer.step(system, active, 1.0, y, u, DT), fixed)
+    _assert_same(_step(observer, system, active, y, u)[0], fixed)
 
 
 def test_a_sensor_fault_that_starts_within_an_interval_is_resolved_from_the_first_try(case):
@@ -101,12 +107,12 @@ def test_a_sensor_fault_that_starts_within_an_interval_is_resolved_from_the_firs
     )
     n = _count(system, observer, predicted, u)
     assert n > 4
-    out, taken = observer.counted_step(system, idle, 1.0, y, u, DT)
+    out, taken = _step(observer, system, idle, y, u)
     assert int(taken) == n
-    fixed = sc.observer(system, "md", "fixed", substeps=n).step(system, idle, 1.0, y, u, DT)
+    fixed = _step(sc.observer(system, "md", "fixed", substeps=n), system, idle, y, u)[0]
     _assert_same(out, fixed)
     # a single step overshoots the resolved flow: it is not an accuracy the rule gives away
-    one = sc.observer(system, "md", "fixed", substeps=1).step(system, idle, 1.0, y, u, DT)
+    one = _step(sc.observer(system, "md", "fixed", substeps=1), system, idle, y, u)[0]
     assert np.abs(np.asarray(one.ws - out.ws)).max() > 0.5 * np.abs(np.asarray(out.ws)).max()
 
 
@@ -129,7 +135,7 @@ def test_an_interval_whose_end_asks_for_more_steps_is_integrated_again_with_as_m
     idle = _state(observer, system, jnp.zeros((1, 3)))
     y = system.output(idle.x_hat, jnp.full(3, 1e-4))  # a slow interval: one step resolves it
     single = sc.observer(system, "md", "fixed", substeps=1)
-    end = single.step(system, idle, 1.0, y, u, DT).x_hat
+    end = _step(single, system, idle, y, u)[0].x_hat
     predicted = idle.x_hat + DT * observer.rates(system, idle, y, u, 1.0).x_hat
     # a component whose Euler prediction lies between its start and its RK4 end, so that a
     # threshold between the two leaves the start on the prediction's side
@@ -143,8 +149,8 @@ def test_an_interval_whose_end_asks_for_more_steps_is_integrated_again_with_as_m
     threshold = float(0.5 * (end[k] + predicted[k]))
     scripted = _stiff_at_the_end(k, threshold, sign)(**_fields(observer))
     # start and prediction: ceil(0.01 * 10 / 0.5) = 1 step; the end: 1000 1/s, 20 steps
-    out, taken = scripted.counted_step(system, idle, 1.0, y, u, DT)
-    fixed = sc.observer(system, "md", "fixed", substeps=20).step(system, idle, 1.0, y, u, DT)
+    out, taken = _step(scripted, system, idle, y, u)
+    fixed = _step(sc.observer(system, "md", "fixed", substeps=20), system, idle, y, u)[0]
     assert bool(sign * (fixed.x_hat[k] - threshold) > 0)  # and 20 asks for no more
     assert int(taken) == 1 + 20
     _assert_same(out, fixed)
@@ -169,9 +175,9 @@ def test_a_batch_of_intervals_takes_each_its_own_count(case):
     ]
     ys = [system.output(s.x_hat, jnp.full(3, b)) for s, b in zip(states, (0.0, 1e-3))]
     batch = jax.tree.map(lambda *a: jnp.stack(a), *states)
-    out = jax.vmap(lambda s, y: observer.step(system, s, 1.0, y, u, DT))(batch, jnp.stack(ys))
+    out = jax.vmap(lambda s, y: _step(observer, system, s, y, u)[0])(batch, jnp.stack(ys))
     for i, (s, y) in enumerate(zip(states, ys)):
-        alone = observer.step(system, s, 1.0, y, u, DT)
+        alone = _step(observer, system, s, y, u)[0]
         _assert_same(jax.tree.map(lambda a, i=i: a[i], out), alone)
 
 
