@@ -237,6 +237,10 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path, mo
             str(sim / "trajectory.npz"),
             "--out",
             str(off),
+            # the count that follows the stiffness: at 1 kHz h * 800 1/s < 1, so it keeps the
+            # observer's 2 steps per sample
+            "--step-share",
+            "1",
         ],
     )
     assert result.exit_code == 0, result.output
@@ -252,6 +256,7 @@ def test_observe_writes_estimates_and_metrics_and_replays_telemetry(tmp_path, mo
     np.testing.assert_allclose(replay["eta_hat"], est["eta_hat"], rtol=0, atol=1e-6)
     offline = json.loads((off / "metrics.json").read_text())
     assert offline["mode"] == "telemetry" and offline["input"] == "u_cmd"
+    assert offline["step_share"] == 1.0 and summary["step_share"] is None
 
 
 def test_observe_rejects_bad_telemetry_in_one_line(tmp_path):
@@ -270,6 +275,10 @@ def test_observe_rejects_bad_telemetry_in_one_line(tmp_path):
         app, ["observe", "spacecraft", "--telemetry", str(nokeys), "--out", str(tmp_path / "o")]
     )
     assert "must hold arrays t, y and u_cmd" in str(result.exception) + result.output
+    result = runner.invoke(
+        app, ["observe", "spacecraft", "--step-share", "0", "--out", str(tmp_path / "o")]
+    )
+    assert result.exit_code != 0 and "must be positive, got 0.0" in result.output
 
 
 def test_bench_runs_the_checkout_benchmarks_and_refuses_a_folder_without_them(tmp_path):

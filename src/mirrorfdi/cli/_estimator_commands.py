@@ -124,6 +124,13 @@ def observe(
         "docs/decisions.md) instead of simulating.",
     ),
     substeps: int = typer.Option(1, min=1, help="Telemetry: observer steps per telemetry sample."),
+    step_share: float | None = typer.Option(
+        None,
+        callback=_positive,
+        help="RK4 steps per sample as the sensor law's stiffness asks: step length times its "
+        "rate at most this (`mirrorfdi diagnose` uses 1; docs/adaptation.md). Default: the "
+        "observer's fixed count.",
+    ),
     window: float | None = typer.Option(
         None,
         callback=_positive,
@@ -180,7 +187,9 @@ def observe(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with console.status("Designing the observer gain (contraction LMI)"):
-        observer = study.observer(model, law.value, features.value, trained=trained)
+        observer = study.observer(
+            model, law.value, features.value, trained=trained, step_share=step_share
+        )
         design = study.observer_design()
     truth, fault_masks, input_key = None, None, "u_cmd"
     if telemetry is None:
@@ -243,6 +252,7 @@ def observe(
         "input": input_key,
         "law": law.value,
         "features": features.value,
+        "step_share": step_share,
         "noise_std": noise if telemetry is None else None,
         "seed": seed if telemetry is None else None,
         "n_samples": int(estimates["t"].size),
