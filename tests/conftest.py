@@ -38,6 +38,13 @@ jax.config.update(
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 
+def pytest_collection_modifyitems(config, items):
+    """The tests marked ``early`` first (in their order), then the rest: a minute-long test
+    started last keeps one worker busy while the other has nothing left."""
+    del config
+    items.sort(key=lambda item: item.get_closest_marker("early") is None)
+
+
 @pytest.fixture
 def spacecraft_setup():
     from mirrorfdi.casestudies import spacecraft as sc

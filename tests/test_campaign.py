@@ -129,6 +129,7 @@ def _rows(out):
     return rows
 
 
+@pytest.mark.early
 def test_a_killed_campaign_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     whole, killed = tmp_path / "whole", tmp_path / "killed"
@@ -189,6 +190,7 @@ def _ray_tasks_running(driver: int) -> list[int]:
     return [pid for pid, cmd in _session(driver) if cmd.startswith(b"ray::campaign_task")]
 
 
+@pytest.mark.early
 def test_ray_survives_a_killed_worker_and_a_killed_driver_with_the_local_rows(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     whole, on_ray, dropped = tmp_path / "whole", tmp_path / "ray", tmp_path / "dropped"

@@ -281,6 +281,7 @@ def test_observe_rejects_bad_telemetry_in_one_line(tmp_path):
     assert result.exit_code != 0 and "must be positive, got 0.0" in result.output
 
 
+@pytest.mark.early
 def test_bench_runs_the_checkout_benchmarks_and_refuses_a_folder_without_them(tmp_path):
     out = tmp_path / "bench.json"
     result = runner.invoke(

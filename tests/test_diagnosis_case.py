@@ -364,6 +364,7 @@ def test_hypotheses_isolate_the_one_fault_of_a_model_of_its_own(tmp_path, eta, b
         assert all(abs(e["size"] - eta) < 0.1 for e in said["events"])
 
 
+@pytest.mark.early
 def test_a_model_of_its_own_learns_its_features_and_diagnoses_with_them(tmp_path):
     """`train --case` on the two tanks (24, 8 and 8 runs of 60 s, 400 steps: `--quick`'s
     counts), then `diagnose --case --trained`: the learned features find the pump's

@@ -47,6 +47,7 @@ def _stored(folder, pool, task=None):
     return ran, store
 
 
+@pytest.mark.early
 def test_local_processes_and_ray_store_the_rows_of_this_process(tmp_path, ray_executor):
     _, here = _stored(tmp_path / "here", LocalExecutor(1))
     spawned = LocalExecutor(2)

@@ -203,7 +203,9 @@ def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
     np.testing.assert_allclose(again, phi_w, atol=1e-9)
 
 
-@pytest.mark.parametrize("runs", [8, pytest.param(32, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "runs", [pytest.param(8, marks=pytest.mark.early), pytest.param(32, marks=pytest.mark.slow)]
+)
 def test_shipped_learned_features_against_the_fixed_ones_on_held_out_scenarios(runs):
     # Random scenarios the networks never saw (seed 99), 60 s, noise 1e-4, MD law, the
     # observer settings chosen on other scenarios (seed 7). Measured on 32: actuator-fault RMSE

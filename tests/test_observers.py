@@ -335,6 +335,7 @@ def test_mirror_descent_keeps_the_estimate_in_band_and_off_healthy_wheels(scenar
     )
 
 
+@pytest.mark.early
 def test_the_dual_form_follows_the_converged_flow_without_sub_steps():
     """The case study's MD observer (learned features, own-torque mask, elastic net with eps
     = 1e-8) on Scenario B with noise over 21.5 s, past the pitch sensor's 30 mrad step and

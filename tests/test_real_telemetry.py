@@ -144,6 +144,7 @@ def _diagnose(file, out, *options):
     return json.loads((out / "diagnosis.json").read_text())
 
 
+@pytest.mark.early
 def test_every_file_the_simulator_writes_is_diagnosed(tmp_path):
     """Scenario A over 14 s: wheel 3 at half effectiveness from 10 s, nothing else."""
     _simulate(

@@ -373,6 +373,7 @@ def test_the_notes_on_misses_give_their_numbers_in_the_report_units():
     assert "is – times GD's" in "\n".join(rep._claim_notes({"claims": [similar]}))
 
 
+@pytest.mark.early
 def test_reproduce_writes_every_run_and_the_report(tmp_path):
     out = tmp_path / "demo"
     result = runner.invoke(
