@@ -181,7 +181,7 @@ def test_a_batch_of_intervals_takes_each_its_own_count(case):
         _assert_same(jax.tree.map(lambda a, i=i: a[i], out), alone)
 
 
-@pytest.mark.parametrize("share", [0.0, -1.0, float("nan"), float("inf"), "1"])
+@pytest.mark.parametrize("share", [0.0, -1.0, float("nan"), float("inf"), "1", True])
 def test_step_share_must_be_a_positive_number(case, share):
     system, _ = case
     with pytest.raises(ValueError, match="step_share must be a positive number"):

@@ -141,7 +141,9 @@ class AdaptiveObserver(AbstractObserver):
             raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
         self.dual = bool(dual)
         if step_share is not None and not (
-            isinstance(step_share, (int, float)) and 0.0 < step_share < math.inf
+            isinstance(step_share, (int, float))
+            and not isinstance(step_share, bool)
+            and 0.0 < step_share < math.inf
         ):
             raise ValueError(
                 f"step_share must be a positive number (h times the fastest rate per RK4 "
