@@ -63,15 +63,16 @@ MIN_CONTRACTION_SHARE = 0.5
 MAX_SAMPLE_STEP = 0.01
 #: MD's and GD's integration on telemetry: the dual form, with as many RK4 steps per (at most)
 #: 10 ms sample as the sensor law's stiffness asks, h times its rate at most 1, and at least
-#: 2 (`AdaptiveObserver`'s ``step_share``): 2 on a fault-free file, 8 where a sensor
+#: 2 (`AdaptiveObserver`'s ``step_share``): 2 on a fault-free file, 8 or 9 where a sensor
 #: fault is active (its rate is then about 800 1/s). Chosen by benchmarks/telemetry_steps.py
 #: on the nominal run, Scenarios A and B and the 8 random tuning scenarios: the fewest steps
 #: whose worst difference from a 32-step integration, in fa_hat or fs_hat, is at most that of
 #: the 8 fixed steps used before (2.8 % of the estimator's own RMSE against the true faults),
 #: at 3.8 steps per sample on average against 8. On 8 held-out random scenarios: 3.4 % (in
-#: fa_hat, where saturated torques make the actuator law fast, which the count does not see;
-#: 0.67 % with a floor of 3) against 0.77 % (docs/adaptation.md). Fixed steps of 10 and 5 ms
-#: diverge on Scenario B; 2.5 ms leaves 0.39 mrad in fs_hat.
+#: fa_hat, falling with the floor, not with the share: 0.67 % with a floor of 3; saturated
+#: torques make the actuator law oscillate, which the count does not look at) against 0.77 %
+#: (docs/adaptation.md). Fixed steps of 10 and 5 ms diverge on Scenario B; 2.5 ms leaves
+#: 0.39 mrad in fs_hat.
 TELEMETRY_OBSERVER = {"dual": True, "substeps": 2, "step_share": 1.0}
 #: The torque balance's scatter beyond what the rates' noise explains is taken as real
 #: when above this many times that, plus 0.01 mN m (`torque_balance_scatter`); then a
