@@ -7,16 +7,19 @@ difference of fa_hat and fs_hat as a share of the reference's own RMSE against t
 faults (what the integration adds, against what the estimator misses), or "diverged", and
 the mean number of RK4 steps per sample (each 4 evaluations of the field).
 
-Variants: fixed counts of 1, 2, 4 and 8 steps per sample (8 was `mirrorfdi diagnose`'s), and
-counts that follow the sensor law's stiffness (`AdaptiveObserver`'s ``step_share`` kappa,
-``substeps`` the floor). The choice is made on the tuning set: the nominal run, Scenarios A
-and B (seed 5) and the 8 random tuning scenarios of seed 7 (those the observer's settings
-were chosen on); the held-out set, 8 random scenarios of seed 11 (noise seed 13), is
+Variants: fixed counts of 4 and 8 steps per sample (8 was `mirrorfdi diagnose`'s; 1 and 2
+diverge on Scenario B), and counts that follow the sensor law's stiffness
+(`AdaptiveObserver`'s ``step_share`` kappa, ``substeps`` the floor); by default those of
+`QUICK`, with ``--all`` every one of `VARIANTS`. The choice is made on the tuning set: the
+nominal run, Scenarios A and B (seed 5) and the 8 random tuning scenarios of seed 7 (those
+the observer's settings were chosen on); the held-out set, 8 random scenarios of seed 11 (noise seed 13), is
 reported and not chosen on.
 
-Run: .venv/bin/python benchmarks/telemetry_steps.py [--all]   (10 minutes on 2 cores; 14 with
---all)
+Run: .venv/bin/python benchmarks/telemetry_steps.py [--all]   (10 minutes on 2 cores; six of
+the variants took 14)
 """
+
+import sys
 
 import jax
 
@@ -70,8 +73,6 @@ def steps_per_sample(system, observer, run, y) -> float:
 
 
 def main():
-    import sys
-
     chosen = VARIANTS if "--all" in sys.argv[1:] else {k: VARIANTS[k] for k in QUICK}
     system = sc.Spacecraft()
     console = Console(width=200)
