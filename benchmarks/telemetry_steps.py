@@ -12,8 +12,8 @@ diverge on Scenario B), and counts that follow the sensor law's stiffness
 (`AdaptiveObserver`'s ``step_share`` kappa, ``substeps`` the floor); by default those of
 `QUICK`, with ``--all`` every one of `VARIANTS`. The choice is made on the tuning set: the
 nominal run, Scenarios A and B (seed 5) and the 8 random tuning scenarios of seed 7 (those
-the observer's settings were chosen on); the held-out set, 8 random scenarios of seed 11 (noise seed 13), is
-reported and not chosen on.
+the observer's settings were chosen on); the held-out set, 8 random scenarios of seed 11
+(noise seed 13), is reported and not chosen on.
 
 Run: .venv/bin/python benchmarks/telemetry_steps.py [--all]   (10 minutes on 2 cores; six of
 the variants took 14)
