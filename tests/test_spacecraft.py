@@ -263,6 +263,29 @@ def test_spinning_wheels_without_control_conserve_momentum_and_energy(wheels_in_
     assert np.abs(x[:, 5] - x[0, 5]).max() > 1e-3
 
 
+def test_plants_that_differ_only_in_how_their_inertia_was_given_share_one_program():
+    """`wheels_in_inertia` changes the derived inertias, which are data: the calibration
+    runs of `mirrorfdi diagnose`, half of them with it and half without, trace once."""
+    from mirrorfdi.simulation import _simulate as simulate_module
+
+    plants = [
+        sc.Spacecraft(wheel_momentum=True, wheels_in_inertia=within) for within in (True, False)
+    ]
+    assert jax.tree.structure(plants[0]) == jax.tree.structure(plants[1])
+    assert not np.allclose(plants[0].inertia_inv, plants[1].inertia_inv)
+    x0 = jnp.asarray([0.1, -0.05, 0.2, 0.03, -0.02, 0.04, 20.0, -15.0, 5.0, 10.0])
+    runs, counts = [], []
+    for plant in plants:
+        counts.append(simulate_module._TRACE_COUNT)
+        runs.append(
+            simulate(plant, ZeroController(4), FaultScenario.healthy(4, 3), x0, dt=1e-3,
+                     n_steps=7)  # fmt: skip
+        )
+    assert simulate_module._TRACE_COUNT == counts[1]  # the second plant: no new trace
+    # ...and the shared program runs each plant's own inertia
+    assert not np.allclose(runs[0].x[-1], runs[1].x[-1])
+
+
 def test_controller_is_pd_on_measurements_with_allocation_and_saturation():
     system = sc.Spacecraft()
     controller = sc.AttitudePD(system)

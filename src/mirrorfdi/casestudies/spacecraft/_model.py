@@ -33,7 +33,7 @@ import math
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from ..._core.errors import ConfigurationError
 from ..._core.numerics import matmul, matvec
@@ -114,7 +114,9 @@ class Spacecraft(AbstractControlAffineSystem):
     wheel_inertia: Scalar
     wheel_momentum: bool = eqx.field(static=True)
     measured_wheel_speeds: bool = eqx.field(static=True)
-    wheels_in_inertia: bool = eqx.field(static=True)
+    # data, not structure: it only says how ``inertia`` was given, and the derived fields
+    # carry its effect, so plants that differ in it share one compiled program
+    wheels_in_inertia: Bool[Array, ""]
     n_outputs: int = eqx.field(static=True)
 
     def __init__(
@@ -147,11 +149,11 @@ class Spacecraft(AbstractControlAffineSystem):
         self.wheel_inertia = jnp.asarray(wheel_inertia, dtype=float)
         self.wheel_momentum = bool(wheel_momentum)
         self.measured_wheel_speeds = bool(measured_wheel_speeds)
-        self.wheels_in_inertia = bool(wheels_in_inertia)
+        self.wheels_in_inertia = jnp.asarray(bool(wheels_in_inertia))
         spin = self.wheel_inertia * (self.axes @ self.axes.T)  # J_w A A^T
         if not (self.wheel_momentum or self.measured_wheel_speeds):
             self.total_inertia, accelerated = self.inertia, self.inertia
-        elif self.wheels_in_inertia:
+        elif wheels_in_inertia:
             self.total_inertia, accelerated = self.inertia, self.inertia - spin
         else:
             self.total_inertia, accelerated = self.inertia + spin, self.inertia
