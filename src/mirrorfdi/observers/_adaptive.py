@@ -315,8 +315,9 @@ class AdaptiveObserver(AbstractObserver):
             lambda a, b: a + dt * b, state, self.rates(system, state, y, u, adapt)
         )
         first = jnp.maximum(needed(state), needed(predicted))
-        s = integrate(first)
-        carry = (first, s, jnp.maximum(first, needed(s)), first)
+        # nothing taken yet: the loop's first pass integrates with `first` (one traced copy
+        # of the integration, not two)
+        carry = (jnp.zeros_like(first), state, first, jnp.zeros_like(first))
         _, s, _, total = jax.lax.while_loop(short, again, carry)
         return s, total
 
