@@ -354,6 +354,59 @@ def test_nan_is_reported_with_its_time():
         traj.raise_if_diverged()
 
 
+@pytest.mark.parametrize(
+    "save_every, n_steps, diverged",
+    [(1, 2, -1), (1, 3, 3), (2, 2, -1), (2, 4, 3), (2, 6, 3)],
+)
+def test_a_divergence_counts_up_to_the_last_sample_and_not_in_the_step_after_it(
+    save_every, n_steps, diverged
+):
+    """x = 1 + t turns non-finite in the step from x = 1.4 (its last RK4 stage is at 1.6):
+    at k = 3 with dt = 0.2. The step after the last sample is integrated and discarded, so
+    its NaN is not the run's."""
+    sys = NaNAfterOne(np.zeros((1, 1)), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
+    traj = simulate(
+        sys,
+        ZeroController(1),
+        FaultScenario.healthy(1, 0),
+        np.array([1.0]),
+        dt=0.2,
+        n_steps=n_steps,
+        save_every=save_every,
+    )
+    assert int(traj.diverged_step) == diverged
+    assert traj.x.shape == (n_steps // save_every + 1, 1)
+    finite = np.isfinite(np.asarray(traj.x[:, 0]))
+    np.testing.assert_array_equal(finite, np.arange(finite.size) * save_every < 3)
+
+
+class CountsItsTraces(LinearSystem):
+    traced = 0
+
+    def f(self, x):
+        CountsItsTraces.traced += 1
+        return -x
+
+
+@pytest.mark.parametrize("save_every", [1, 5])
+def test_the_program_holds_one_copy_of_the_step(save_every):
+    """The step (plant, controller, observer) is traced once, however the samples are
+    recorded: RK4's four stages are the plant's only four evaluations in the program."""
+    sys = CountsItsTraces(-np.eye(1), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
+
+    def run(n_steps):
+        return simulate(
+            sys, ZeroController(1), FaultScenario.healthy(1, 0), np.array([1.0]), dt=0.01,
+            n_steps=n_steps, save_every=save_every,
+        )  # fmt: skip
+
+    run(save_every)  # a model's first simulation checks it once, outside any program
+    before = CountsItsTraces.traced
+    traj = run(10 * save_every)  # a new shape: traced again
+    assert CountsItsTraces.traced - before == 4
+    np.testing.assert_allclose(traj.x[:, 0], np.exp(-np.asarray(traj.t)), rtol=1e-9)
+
+
 def test_batch_divergence_names_the_runs():
     sys = LinearSystem(np.array([[1.0]]), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
     x0s = jnp.array([[1e-6], [1.0], [1e-6]])
