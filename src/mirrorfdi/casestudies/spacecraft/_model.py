@@ -32,7 +32,9 @@ wheel momentum the distinction is not made: $I$ = ``inertia``.
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ..._core.errors import ConfigurationError
@@ -49,9 +51,18 @@ WHEEL_INERTIA = 0.01  # kg m^2
 
 def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
     """Unit wheel axes $a_i = (\\cos b \\cos az_i, \\cos b \\sin az_i, \\sin b)$ as columns."""
-    az = jnp.deg2rad(jnp.asarray(AZIMUTHS_DEG, dtype=float))
-    b = jnp.asarray(elevation, dtype=float)
-    return jnp.stack([jnp.cos(b) * jnp.cos(az), jnp.cos(b) * jnp.sin(az), jnp.sin(b) * jnp.ones(4)])
+    xp = _array_module(elevation)
+    az = np.deg2rad(np.asarray(AZIMUTHS_DEG, dtype=float))
+    b = xp.asarray(elevation, dtype=float)
+    axes = xp.stack([xp.cos(b) * xp.cos(az), xp.cos(b) * xp.sin(az), xp.sin(b) * xp.ones(4)])
+    return jnp.asarray(axes)
+
+
+def _array_module(*values):
+    """NumPy for concrete values, jax.numpy for traced ones: a model built outside a trace
+    then computes its derived constants without one small XLA program each (on the CLI's
+    first `Spacecraft()`, 0.27 s of compiling or loading them)."""
+    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
 
 
 def euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
@@ -140,26 +151,27 @@ class Spacecraft(AbstractControlAffineSystem):
                 "the wheel speeds are either states (wheel_momentum, a plant) or measured "
                 "inputs (measured_wheel_speeds, an estimator's model), not both."
             )
-        self.inertia = (
-            jnp.diag(jnp.asarray(INERTIA_DIAG))
-            if inertia is None
-            else jnp.asarray(inertia, dtype=float)
-        )
-        self.axes = wheel_axes(elevation) if axes is None else jnp.asarray(axes, dtype=float)
-        self.wheel_inertia = jnp.asarray(wheel_inertia, dtype=float)
+        if axes is None:
+            axes = wheel_axes(elevation)
+        xp = _array_module(inertia, axes, wheel_inertia)
+        inertia = np.diag(INERTIA_DIAG) if inertia is None else xp.asarray(inertia, dtype=float)
+        axes = xp.asarray(axes, dtype=float)
+        wheel_inertia = xp.asarray(wheel_inertia, dtype=float)
         self.wheel_momentum = bool(wheel_momentum)
         self.measured_wheel_speeds = bool(measured_wheel_speeds)
         self.wheels_in_inertia = jnp.asarray(bool(wheels_in_inertia))
-        spin = self.wheel_inertia * (self.axes @ self.axes.T)  # J_w A A^T
+        spin = wheel_inertia * (axes @ axes.T)  # J_w A A^T
         if not (self.wheel_momentum or self.measured_wheel_speeds):
-            self.total_inertia, accelerated = self.inertia, self.inertia
+            total, accelerated = inertia, inertia
         elif wheels_in_inertia:
-            self.total_inertia, accelerated = self.inertia, self.inertia - spin
+            total, accelerated = inertia, inertia - spin
         else:
-            self.total_inertia, accelerated = self.inertia + spin, self.inertia
+            total, accelerated = inertia + spin, inertia
+        self.inertia, self.total_inertia = jnp.asarray(inertia), jnp.asarray(total)
+        self.axes, self.wheel_inertia = jnp.asarray(axes), jnp.asarray(wheel_inertia)
         # Inverted once here: small LAPACK solves inside the integrator cost more than the
         # rest of the step.
-        self.inertia_inv = jnp.linalg.inv(accelerated)
+        self.inertia_inv = jnp.asarray(xp.linalg.inv(accelerated))
         self.n_outputs = outputs
 
     def __check_init__(self):
