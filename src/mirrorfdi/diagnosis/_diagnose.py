@@ -31,6 +31,7 @@ from ._stages import (
     decide,
     fault_activity,
     fault_free_peaks,
+    figure_png,
     observation_threads,
     thresholds_of,
     write_diagnosis,
@@ -353,12 +354,19 @@ def diagnose(
     model = case.model
     names, kinds = channels(model)
     records, source = calibration_records(est, tel, cal)  # a wrong one refused first
-    # the file is observed while the calibration records are, sharing the threads
-    with ThreadPoolExecutor(observation_threads()) as pool:
+    true = tel.truth if truth is None else load_truth(truth, tel.t)
+    label = f"{Path(path).name} ({est.method.upper()})"
+    # The file is observed in this thread while the pool observes the calibration records
+    # (a thread that only waits hands them out), and its estimates are drawn while they go
+    # on: rendering a figure is interpreter work that the compiled runs leave room for.
+    with ThreadPoolExecutor(observation_threads()) as pool, ThreadPoolExecutor(1) as waiting:
+        calibrating = waiting.submit(thresholds_on, est, records, say, pool)
         say(f"observing {len(tel.t)} samples every {tel.sample_step:g} s ({est.method})")
-        observed = pool.submit(est.observe, tel.t, tel.y, tel.u)
-        calib, fit_calibration = thresholds_on(est, records, say, pool)
-        r = observed.result()
+        r = est.observe(tel.t, tel.y, tel.u)
+        figures = {
+            "estimates.png": figure_png(estimates_figure(case, r, true, f"diagnosis of {label}"))
+        }
+        calib, fit_calibration = calibrating.result()
     estimate = np.concatenate([r["eta_hat"], r["fs_hat"]], axis=1)
     statistic, threshold, hypotheses = statistics(r), calib.threshold, None
     if decisions.isolation == "hypotheses":
@@ -379,7 +387,6 @@ def diagnose(
             "hypothesis_best": hypotheses["best"],
             "hypothesis_names": np.asarray(_hypothesis_names(hypotheses["hypotheses"], names)),
         }
-    true = tel.truth if truth is None else load_truth(truth, tel.t)
     active = fault_activity(true, det.alarm.shape)
     metrics = None
     if true is not None:
@@ -410,8 +417,6 @@ def diagnose(
         "metrics": metrics,
         "isolation": _isolation_json(decisions, hypotheses, fit_calibration, names),
     }
-    label = f"{Path(path).name} ({est.method.upper()})"
-    figures = {"estimates.png": estimates_figure(case, r, true, f"diagnosis of {label}")}
     if hypotheses is not None:
         from ..plots import hypothesis_fit_plot
 

@@ -144,6 +144,23 @@ def fault_activity(truth: Mapping[str, np.ndarray] | None, shape: tuple[int, int
     )
 
 
+#: The resolution of a diagnosis's figures (dots per inch).
+FIGURE_DPI = 100
+
+
+def figure_png(fig) -> bytes:
+    """The matplotlib figure ``fig`` as PNG at `FIGURE_DPI`, then closed: a figure drawn
+    while other work runs (rendering is most of a figure's cost), for `write_diagnosis`."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=FIGURE_DPI)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
 def write_diagnosis(
     out: Path,
     result: dict,
@@ -152,14 +169,11 @@ def write_diagnosis(
     report: str,
 ) -> None:
     """Write a diagnosis into ``out``: estimates.npz (``arrays``), each figure (a
-    matplotlib figure by its file name, closed once saved), diagnosis.json (``result``) and
-    report.md (``report``)."""
-    import matplotlib.pyplot as plt
-
+    matplotlib figure, or its `figure_png`, by its file name), diagnosis.json (``result``)
+    and report.md (``report``)."""
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out / "estimates.npz", **arrays)
     for name, fig in figures.items():
-        fig.savefig(out / name, dpi=100)
-        plt.close(fig)
+        (out / name).write_bytes(fig if isinstance(fig, bytes) else figure_png(fig))
     (out / "diagnosis.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "report.md").write_text(report)

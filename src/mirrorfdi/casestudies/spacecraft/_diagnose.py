@@ -226,7 +226,7 @@ def diagnose(
     bases the wheel decisions on the tachometers when the file has wheel speeds and their
     torque balance holds, ``"observer"`` always on the estimator.
     """
-    from ...diagnosis import fault_activity, observation_threads, write_diagnosis
+    from ...diagnosis import fault_activity, figure_png, observation_threads, write_diagnosis
     from ...plots import estimates_plot, event_timeline_plot
     from . import DT, OBSERVER_RATE, Spacecraft, control_steps
     from ._telemetry import read
@@ -319,8 +319,21 @@ def diagnose(
     threshold = None
     if thresholds is not None:  # read before any observation, to refuse a wrong file first
         threshold = _thresholds_from_file(thresholds, method, names)
-    calibrations, cached = {}, False
-    with ThreadPoolExecutor(observation_threads()) as pool:
+    def estimates_figure(r):
+        return estimates_plot(
+            model,
+            r,
+            true,
+            eta_hat=r["eta_hat"],
+            scale=180 / math.pi,
+            unit="deg",
+            input_unit="N m",
+            title=f"diagnosis of {Path(path).name} ({method.upper()})",
+        )
+
+    calibrations, cached, figures = {}, False, {}
+    # a thread that only waits: the calibration's records are observed in the pool
+    with ThreadPoolExecutor(observation_threads()) as pool, ThreadPoolExecutor(1) as waiting:
         # the calibration runs are simulated while the observer is checked and built
         simulations = start_calibration_runs(plan, est.method, est.trained, calibration_cache, pool)
         try:
@@ -342,16 +355,23 @@ def diagnose(
                     contraction["redesigned_min_along_file"] = redesign.achieved_rate
             out.mkdir(parents=True, exist_ok=True)
             est.observer(tel.y[0])  # its observer built here once, not by two threads at once
+            calibrating = None
+            if plan is not None:
+                calibrating = waiting.submit(
+                    calibrate, est, plan, calibration_cache, say, pool, simulations
+                )
+            # The file is observed in this thread, at once: its observer's program is traced
+            # while the pool still runs the simulations, which leave the interpreter free.
+            say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
+            r = est.observe(tel.t, tel.y, tel.u, speeds)
         except BaseException:
             for f in simulations or ():  # what has not started is not needed any more
                 f.cancel()
             raise
-        # the file is observed while the calibration runs are observed
-        say(f"observing {len(tel.t)} samples every {step:g} s ({method})")
-        observed = pool.submit(est.observe, tel.t, tel.y, tel.u, speeds)
-        if plan is not None:
-            calibrations, cached = calibrate(est, plan, calibration_cache, say, pool, simulations)
-        r = observed.result()
+        if speeds is None:  # its eta_hat is final: drawn while the calibration is observed
+            figures["estimates.png"] = figure_png(estimates_figure(r))
+        if calibrating is not None:
+            calibrations, cached = calibrating.result()
     balance = None
     tachometers = False  # may the wheel decisions rest on the wheel speeds?
     if speeds is not None:
@@ -437,18 +457,8 @@ def diagnose(
         "first_alarm_s": det.first_alarm_s(),
         "metrics": None,
     }
-    figures = {
-        "estimates.png": estimates_plot(
-            model,
-            r,
-            true,
-            eta_hat=r["eta_hat"],
-            scale=180 / math.pi,
-            unit="deg",
-            input_unit="N m",
-            title=f"diagnosis of {Path(path).name} ({method.upper()})",
-        )
-    }
+    if "estimates.png" not in figures:  # with the eta_hat of the wheel decisions' source
+        figures["estimates.png"] = estimates_figure(r)
     active = fault_activity(true, det.alarm.shape)
     if true is not None:
         # the metrics of a reproduced run: the same evaluation, on the file's truth
