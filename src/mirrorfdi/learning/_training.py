@@ -19,7 +19,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .._core.errors import ConfigurationError
 from ._data import Dataset
@@ -169,6 +168,8 @@ def train_estimator(
         replace=(jax.tree.map(eqx.is_inexact_array, model.features.layers), True),
     )
     params, fixed = eqx.partition(model, trainable)
+    import optax  # here: loading estimators, as a diagnosis does, needs no optimiser
+
     optimiser = optax.adam(config.learning_rate)
     opt_state = optimiser.init(params)
 
