@@ -2,6 +2,17 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+
+def device_array(x) -> jax.Array:
+    """``x`` as a JAX array: a NumPy array is transferred as it is (its dtype kept), other
+    values go through `jnp.asarray`. `jnp.asarray` lifts a NumPy array with a small
+    compiled program of its own for every new shape and dtype, 8 to 25 ms each in a fresh
+    process (measured); a diagnosis loads dozens of shapes."""
+    if isinstance(x, np.ndarray):
+        return jax.device_put(x)
+    return jnp.asarray(x)
 
 
 def matvec(a: jax.Array, v: jax.Array) -> jax.Array:

@@ -10,8 +10,10 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._core.errors import ConfigurationError
+from .._core.numerics import device_array
 from ._networks import FaultEstimator, LearnedFeatures
 
 FILES = {"actuator": "actuator.eqx", "sensor": "sensor.eqx"}
@@ -25,6 +27,14 @@ def _versions() -> dict:
         except importlib_metadata.PackageNotFoundError:  # pragma: no cover
             out[name] = None
     return out
+
+
+def _leaf(f, like):
+    """A saved leaf: an array is transferred as it was saved (`device_array`), not lifted by
+    a compiled program per shape, as equinox's default filter does."""
+    if isinstance(like, (jax.Array, jax.ShapeDtypeStruct)):
+        return device_array(np.load(f))
+    return eqx.default_deserialise_filter_spec(f, like)
 
 
 def _identity(system) -> dict:
@@ -101,5 +111,7 @@ def load_estimators(directory: Path, system) -> tuple[FaultEstimator, FaultEstim
                 w=jnp.zeros((net["n_features"], net["n_outputs"])),
             )
         )
-        out.append(eqx.tree_deserialise_leaves(directory / FILES[name], skeleton))
+        out.append(
+            eqx.tree_deserialise_leaves(directory / FILES[name], skeleton, filter_spec=_leaf)
+        )
     return out[0], out[1], meta

@@ -14,6 +14,7 @@ from jax import lax
 from jaxtyping import Array, Bool, Float
 
 from .._core.errors import ConfigurationError, ShapeError
+from .._core.numerics import device_array
 from .._core.precision import require_x64
 from ..simulation import Trajectory
 from ..systems import AbstractControlAffineSystem, validate_system
@@ -144,24 +145,11 @@ def observe_telemetry(
     validate_system(system)
     t, y, u, missing, delta = _check_telemetry(system, t, y, u, substeps)
     y_held, u_held = _hold_last(y, missing), _hold_last(u, missing)
+    t, y_held, u_held = device_array(t), device_array(y_held), device_array(u_held)
     state = _offline(
-        system,
-        observer,
-        jnp.asarray(t),
-        jnp.asarray(y_held),
-        jnp.asarray(u_held),
-        jnp.asarray(delta / substeps),
-        substeps,
+        system, observer, t, y_held, u_held, jnp.asarray(delta / substeps), substeps
     )
-    return _along(
-        system,
-        observer,
-        jnp.asarray(t),
-        state,
-        jnp.asarray(y_held),
-        jnp.asarray(u_held),
-        jnp.asarray(missing),
-    )
+    return _along(system, observer, t, state, y_held, u_held, device_array(missing))
 
 
 def _hold_last(a: np.ndarray, missing: np.ndarray) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ..._core.errors import ConfigurationError
-from ..._core.numerics import matmul, matvec
+from ..._core.numerics import device_array, matmul, matvec
 from ..._core.types import Input, Output, Scalar, ScalarLike, State
 from ...systems import AbstractControlAffineSystem
 
@@ -55,7 +55,7 @@ def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]
     az = np.deg2rad(np.asarray(AZIMUTHS_DEG, dtype=float))
     b = xp.asarray(elevation, dtype=float)
     axes = xp.stack([xp.cos(b) * xp.cos(az), xp.cos(b) * xp.sin(az), xp.sin(b) * xp.ones(4)])
-    return jnp.asarray(axes)
+    return device_array(axes)
 
 
 def _array_module(*values):
@@ -159,7 +159,7 @@ class Spacecraft(AbstractControlAffineSystem):
         wheel_inertia = xp.asarray(wheel_inertia, dtype=float)
         self.wheel_momentum = bool(wheel_momentum)
         self.measured_wheel_speeds = bool(measured_wheel_speeds)
-        self.wheels_in_inertia = jnp.asarray(bool(wheels_in_inertia))
+        self.wheels_in_inertia = device_array(np.asarray(bool(wheels_in_inertia)))
         spin = wheel_inertia * (axes @ axes.T)  # J_w A A^T
         if not (self.wheel_momentum or self.measured_wheel_speeds):
             total, accelerated = inertia, inertia
@@ -167,11 +167,11 @@ class Spacecraft(AbstractControlAffineSystem):
             total, accelerated = inertia, inertia - spin
         else:
             total, accelerated = inertia + spin, inertia
-        self.inertia, self.total_inertia = jnp.asarray(inertia), jnp.asarray(total)
-        self.axes, self.wheel_inertia = jnp.asarray(axes), jnp.asarray(wheel_inertia)
+        self.inertia, self.total_inertia = device_array(inertia), device_array(total)
+        self.axes, self.wheel_inertia = device_array(axes), device_array(wheel_inertia)
         # Inverted once here: small LAPACK solves inside the integrator cost more than the
         # rest of the step.
-        self.inertia_inv = jnp.asarray(xp.linalg.inv(accelerated))
+        self.inertia_inv = device_array(xp.linalg.inv(accelerated))
         self.n_outputs = outputs
 
     def __check_init__(self):
