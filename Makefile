@@ -10,7 +10,12 @@ TEST_WORKERS ?= 2
 
 .PHONY: venv demo test bench clean
 
+# The package's own bytecode, which an editable install does not write: where the
+# environment sets PYTHONDONTWRITEBYTECODE (as many container images do, and this project's
+# machines), every command would otherwise compile the source again (0.3 s of each).
+# Incremental: only what changed is compiled again.
 venv: $(STAMP)
+	@$(BIN)/python -m compileall -q src
 
 # Rebuilt only when the dependencies change; `make venv` is otherwise a no-op.
 $(STAMP): pyproject.toml
