@@ -5,6 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def array_module(*values):
+    """NumPy for concrete values, jax.numpy when any is traced: a model built outside a
+    trace then computes its derived constants without a small XLA program per operation
+    (the first `Spacecraft()` of a process spent 0.27 s compiling or loading them)."""
+    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
+
+
 def device_array(x) -> jax.Array:
     """``x`` as a JAX array: a NumPy array is transferred as it is (its dtype kept), other
     values go through `jnp.asarray`. `jnp.asarray` lifts a NumPy array with a small

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ..._core.errors import ConfigurationError
-from ..._core.numerics import matvec
+from ..._core.numerics import array_module, device_array, matvec
 from ..._core.types import Input, Output, Scalar, ScalarLike, State
 from ...simulation import AbstractController, Noise
 from ...systems import FaultScenario, ScenarioDistribution, loss_of_effectiveness, sinusoid
@@ -111,10 +111,11 @@ class AttitudePD(AbstractController):
                 "spacecraft is an analysis configuration. Simulate with outputs=6 and analyse the "
                 "trajectory with outputs=3."
             )
-        self.kp = jnp.asarray(kp, dtype=float)
-        self.kd = jnp.asarray(kd, dtype=float)
-        self.allocation = jnp.linalg.pinv(system.axes)
-        self.max_torque = jnp.asarray(max_torque, dtype=float)
+        xp = array_module(kp, kd, system.axes, max_torque)
+        self.kp = device_array(xp.asarray(kp, dtype=float))
+        self.kd = device_array(xp.asarray(kd, dtype=float))
+        self.allocation = device_array(xp.linalg.pinv(xp.asarray(system.axes)))
+        self.max_torque = device_array(xp.asarray(max_torque, dtype=float))
         self.reference = SinusoidalReference() if reference is None else reference
 
     def __call__(self, t: Scalar, y: Output) -> Input:

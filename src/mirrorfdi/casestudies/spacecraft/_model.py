@@ -32,13 +32,12 @@ wheel momentum the distinction is not made: $I$ = ``inertia``.
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ..._core.errors import ConfigurationError
-from ..._core.numerics import device_array, matmul, matvec
+from ..._core.numerics import array_module, device_array, matmul, matvec
 from ..._core.types import Input, Output, Scalar, ScalarLike, State
 from ...systems import AbstractControlAffineSystem
 
@@ -51,18 +50,11 @@ WHEEL_INERTIA = 0.01  # kg m^2
 
 def wheel_axes(elevation: ScalarLike = DEFAULT_ELEVATION) -> Float[Array, "3 4"]:
     """Unit wheel axes $a_i = (\\cos b \\cos az_i, \\cos b \\sin az_i, \\sin b)$ as columns."""
-    xp = _array_module(elevation)
+    xp = array_module(elevation)
     az = np.deg2rad(np.asarray(AZIMUTHS_DEG, dtype=float))
     b = xp.asarray(elevation, dtype=float)
     axes = xp.stack([xp.cos(b) * xp.cos(az), xp.cos(b) * xp.sin(az), xp.sin(b) * xp.ones(4)])
     return device_array(axes)
-
-
-def _array_module(*values):
-    """NumPy for concrete values, jax.numpy for traced ones: a model built outside a trace
-    then computes its derived constants without one small XLA program each (on the CLI's
-    first `Spacecraft()`, 0.27 s of compiling or loading them)."""
-    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
 
 
 def euler_rate_matrix(theta: Float[Array, " 3"]) -> Float[Array, "3 3"]:
@@ -153,7 +145,7 @@ class Spacecraft(AbstractControlAffineSystem):
             )
         if axes is None:
             axes = wheel_axes(elevation)
-        xp = _array_module(inertia, axes, wheel_inertia)
+        xp = array_module(inertia, axes, wheel_inertia)
         inertia = np.diag(INERTIA_DIAG) if inertia is None else xp.asarray(inertia, dtype=float)
         axes = xp.asarray(axes, dtype=float)
         wheel_inertia = xp.asarray(wheel_inertia, dtype=float)
