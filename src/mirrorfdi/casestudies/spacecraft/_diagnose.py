@@ -319,6 +319,7 @@ def diagnose(
     threshold = None
     if thresholds is not None:  # read before any observation, to refuse a wrong file first
         threshold = _thresholds_from_file(thresholds, method, names)
+
     def estimates_figure(r):
         return estimates_plot(
             model,
