@@ -404,6 +404,7 @@ def test_the_program_holds_one_copy_of_the_step(save_every):
     before = CountsItsTraces.traced
     traj = run(10 * save_every)  # a new shape: traced again
     assert CountsItsTraces.traced - before == 4
+    # and it integrates: RK4 at h = 0.01 s is within about 1e-10 of exp(-t) over 0.5 s
     np.testing.assert_allclose(traj.x[:, 0], np.exp(-np.asarray(traj.t)), rtol=1e-9)
 
 
