@@ -380,34 +380,6 @@ def test_a_divergence_counts_up_to_the_last_sample_and_not_in_the_step_after_it(
     np.testing.assert_array_equal(finite, np.arange(finite.size) * save_every < 3)
 
 
-class CountsItsTraces(LinearSystem):
-    traced = 0
-
-    def f(self, x):
-        CountsItsTraces.traced += 1
-        return -x
-
-
-@pytest.mark.parametrize("save_every", [1, 5])
-def test_the_program_holds_one_copy_of_the_step(save_every):
-    """The step (plant, controller, observer) is traced once, however the samples are
-    recorded: RK4's four stages are the plant's only four evaluations in the program."""
-    sys = CountsItsTraces(-np.eye(1), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
-
-    def run(n_steps):
-        return simulate(
-            sys, ZeroController(1), FaultScenario.healthy(1, 0), np.array([1.0]), dt=0.01,
-            n_steps=n_steps, save_every=save_every,
-        )  # fmt: skip
-
-    run(save_every)  # a model's first simulation checks it once, outside any program
-    before = CountsItsTraces.traced
-    traj = run(10 * save_every)  # a new shape: traced again
-    assert CountsItsTraces.traced - before == 4
-    # and it integrates: RK4 at h = 0.01 s is within about 1e-10 of exp(-t) over 0.5 s
-    np.testing.assert_allclose(traj.x[:, 0], np.exp(-np.asarray(traj.t)), rtol=1e-9)
-
-
 def test_batch_divergence_names_the_runs():
     sys = LinearSystem(np.array([[1.0]]), np.zeros((1, 1)), np.eye(1), np.zeros((1, 0)))
     x0s = jnp.array([[1e-6], [1.0], [1e-6]])

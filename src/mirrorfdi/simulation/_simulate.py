@@ -235,32 +235,20 @@ def _simulate(
         record = (jnp.concatenate([x, y, u]), obs)
         return (x_next, obs_next, k + 1, diverged, key, u), record
 
-    n_records = n_steps // save_every
-    # what a chunk records before its first step (never kept)
-    record0 = (jnp.zeros(n + p + system.n_inputs, dtype=x0.dtype), obs0)
-
-    def chunk(carry, j):
-        # A chunk records its first sample and steps to the next chunk's. The final sample
-        # is measured like the others; the step it would integrate is discarded. One loop
-        # for both keeps a single traced copy of the step (the plant, the controller and
-        # any observer) in the program, where peeling the recorded step made three.
-        def step(i, carry_record):
-            carry, record = sample_and_step(carry_record[0])
-            kept = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), record, carry_record[1])
-            return carry, kept
-
-        if save_every == 1:  # static: a chunk is the one step
-            return sample_and_step(carry)
-        steps = jnp.where(j < n_records, save_every, 1)
-        return lax.fori_loop(0, steps, step, (carry, record0))
+    def chunk(carry, _):
+        carry, record = sample_and_step(carry)
+        carry = lax.fori_loop(0, save_every - 1, lambda _, c: sample_and_step(c)[0], carry)
+        return carry, record
 
     diverged0 = jnp.where(jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.abs(x0) <= blowup), -1, 0)
     u0 = jnp.zeros(system.n_inputs, dtype=x0.dtype)  # replaced at k = 0, which always commands
     carry0 = (x0, obs0, jnp.asarray(0), diverged0, key, u0)
-    carry, (xyu, obs) = lax.scan(chunk, carry0, jnp.arange(n_records + 1))
-    # a divergence in the discarded step is past the last sample: not this run's
+    n_records = n_steps // save_every
+    carry, records = lax.scan(chunk, carry0, None, length=n_records)
     diverged = carry[3]
-    diverged = jnp.where(diverged > n_records * save_every, -1, diverged)
+    # The final sample is measured like the others; the step it would integrate is discarded.
+    _, last = sample_and_step(carry)
+    xyu, obs = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), records, last)
     t = t0 + dt * (save_every * jnp.arange(n_records + 1))
     x, y, u = xyu[:, :n], xyu[:, n : n + p], xyu[:, n + p :]
     eta, fs = jax.vmap(scenario.eta)(t), jax.vmap(scenario.fs)(t)
