@@ -192,3 +192,21 @@ def _assert_same(a: ObserverState, b: ObserverState):
     # the same RK4 steps in two programs: equal to a few roundings
     for x, y in zip(a.monitored, b.monitored):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-300)
+
+
+def test_a_counted_step_traces_the_observers_field_once(case, monkeypatch):
+    # the prediction of the interval's end and the RK4 stages of every count share one trace
+    system, observer = case
+    calls = []
+    dynamics = type(system).dynamics
+
+    def counted(self, *args, **kwargs):
+        calls.append(1)
+        return dynamics(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(system), "dynamics", counted)
+    u = jnp.zeros(system.n_inputs)
+    state = _state(observer, system, jnp.full((1, 3), 1e-3))
+    y = system.output(state.x_hat, jnp.full(3, 1e-3))
+    jax.eval_shape(lambda s: observer.counted_step(system, s, 1.0, y, u, DT), state)
+    assert len(calls) == 1

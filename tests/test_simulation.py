@@ -13,7 +13,7 @@ import scipy.linalg
 
 from helpers import LinearSystem, ModelCopy, OutputFeedback, ZeroController
 from mirrorfdi import ConfigurationError, DivergenceError, ShapeError
-from mirrorfdi.simulation import RK4, Euler, Noise, simulate
+from mirrorfdi.simulation import RK4, AbstractController, Euler, Noise, simulate
 from mirrorfdi.simulation import _simulate as simulate_module
 from mirrorfdi.systems import FaultProfile, FaultScenario, bias, sample_scenarios, sinusoid, step
 
@@ -38,6 +38,52 @@ def test_convergence_order_on_a_known_solution(integrator):
     orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
     # Observed order within 0.15 of the theoretical one at these step sizes.
     assert all(abs(o - integrator.order) < 0.15 for o in orders), orders
+
+
+def test_rk4_traces_its_field_once_under_a_trace_and_computes_the_same_step():
+    calls = []
+
+    def fun(t, x):
+        calls.append(t)
+        return jnp.stack([x[1], -jnp.sin(x[0]) + jnp.cos(t)])
+
+    x0, t0, dt = jnp.asarray([0.3, -0.2]), 0.4, 0.05
+    eager = RK4().step(fun, t0, x0, dt)
+    assert len(calls) == 4  # outside a trace each stage calls the field
+    calls.clear()
+    traced = jax.jit(lambda t, x: RK4().step(fun, t, x, dt))(t0, x0)
+    assert len(calls) == 1  # one trace for the four stages (the call XLA inlines)
+    # the four stages written out by hand, in the same order of operations
+    h = 0.5 * dt
+    k1 = fun(t0, x0)
+    k2 = fun(t0 + h, x0 + h * k1)
+    k3 = fun(t0 + h, x0 + h * k2)
+    k4 = fun(t0 + dt, x0 + dt * k3)
+    by_hand = x0 + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    # eager and compiled differ only by XLA's fusion of the arithmetic: a few roundings
+    np.testing.assert_allclose(traced, by_hand, rtol=1e-14, atol=1e-15)
+    np.testing.assert_array_equal(eager, by_hand)
+
+
+def test_simulate_traces_its_sample_once_whatever_save_every(spacecraft_setup):
+    # the recorded sample, the unrecorded ones and the final one are one traced function
+    sc, system, controller, x0 = spacecraft_setup
+    scenario = sc.scenario("B")
+    traces = []
+
+    class Counted(AbstractController):
+        inner: AbstractController
+
+        def __call__(self, t, y):
+            traces.append(1)
+            return self.inner(t, y)
+
+    counted = Counted(controller)
+    simulate_module._controller_output_shape(counted, system.n_outputs)  # the check's trace
+    for every in (1, 5):
+        traces.clear()
+        simulate(system, counted, scenario, x0, dt=1e-3, n_steps=20, save_every=every)
+        assert len(traces) == 1, every
 
 
 def test_simulate_reproduces_the_matrix_exponential():

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.errors import ConfigurationError, ShapeError
+from .._core.numerics import traced_once
 from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
@@ -276,14 +277,14 @@ class AdaptiveObserver(AbstractObserver):
         # A step adapts when its midpoint is past the warm-up: a warm-up of whole samples
         # then ends on the same sample however a sample interval is split into steps.
         adapt = jnp.where(t + 0.5 * dt >= state.adapt_from, 1.0, 0.0)
+        # traced once for all the calls below (the prediction and the RK4 stages)
+        field = traced_once(lambda s_: self.rates(system, s_, y, u, adapt), t, state)
 
         def integrate(n):
             h = dt / n
 
             def one(i, s):
-                return RK4().step(
-                    lambda _t, s_: self.rates(system, s_, y, u, adapt), t + i * h, s, h
-                )
+                return RK4().step(lambda _t, s_: field(s_), t + i * h, s, h)
 
             if isinstance(n, int) and n == 1:
                 return one(0, state)
@@ -292,12 +293,14 @@ class AdaptiveObserver(AbstractObserver):
         if self.step_share is None:
             return integrate(self.substeps), jnp.asarray(self.substeps)
 
-        def needed(s):
+        def steps_needed(s):
             # frozen last layers (the warm-up) add no fast mode; a non-finite state keeps
             # the floor, and the run's divergence check reports it
             n = jnp.ceil(adapt * dt * self.fastest_rate(system, s, u) / self.step_share)
             n = jnp.where(jnp.isfinite(n), n, self.substeps)
             return jnp.clip(n, self.substeps, MAX_STEPS).astype(int)
+
+        needed = traced_once(steps_needed, t, state)
 
         def short(carry):
             taken, _, asked, _ = carry
@@ -311,9 +314,7 @@ class AdaptiveObserver(AbstractObserver):
         # The start alone misses an interval that turns stiff within itself (a sensor fault
         # that starts moves inactive weights into the fast range in a fraction of it), so
         # the count also covers the Euler prediction of the interval's end.
-        predicted = jax.tree.map(
-            lambda a, b: a + dt * b, state, self.rates(system, state, y, u, adapt)
-        )
+        predicted = jax.tree.map(lambda a, b: a + dt * b, state, field(state))
         first = jnp.maximum(needed(state), needed(predicted))
         # nothing taken yet: the loop's first pass integrates with `first` (one traced copy
         # of the integration, not two)

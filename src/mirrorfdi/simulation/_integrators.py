@@ -6,6 +6,7 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 
+from .._core.numerics import traced_once
 from .._core.types import Scalar, State
 
 VectorField = Callable[[Scalar, State], State]
@@ -28,6 +29,7 @@ class RK4(AbstractIntegrator):
 
     def step(self, fun: VectorField, t: Scalar, x: State, dt: Scalar) -> State:
         half = 0.5 * dt
+        fun = traced_once(fun, t, x)  # the four stages share one trace
         k1 = fun(t, x)
         k2 = fun(t + half, jax.tree.map(lambda a, b: a + half * b, x, k1))
         k3 = fun(t + half, jax.tree.map(lambda a, b: a + half * b, x, k2))

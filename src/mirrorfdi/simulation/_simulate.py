@@ -235,6 +235,9 @@ def _simulate(
         record = (jnp.concatenate([x, y, u]), obs)
         return (x_next, obs_next, k + 1, diverged, key, u), record
 
+    # traced once for its three calls below (a call XLA inlines: the same program)
+    sample_and_step = jax.jit(sample_and_step)
+
     def chunk(carry, _):
         carry, record = sample_and_step(carry)
         carry = lax.fori_loop(0, save_every - 1, lambda _, c: sample_and_step(c)[0], carry)
