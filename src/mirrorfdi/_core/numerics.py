@@ -33,6 +33,22 @@ def device_array(x) -> jax.Array:
     return jnp.asarray(x)
 
 
+def float_array(x, ndmin: int = 0) -> jax.Array:
+    """``x`` as a JAX array of the default float dtype, with at least ``ndmin`` dimensions
+    (leading ones added, as `np.array`'s ``ndmin``). A concrete value is converted by NumPy
+    and transferred (`device_array`): `jnp.asarray` with a dtype, or `jnp.atleast_1d`, on a
+    concrete value runs a small program of its own, compiled or loaded per shape, and a
+    model or observer built from a dozen such constants paid 10 to 30 ms for each in a
+    fresh process (measured). A traced value stays traced."""
+    dtype = jnp.result_type(float)
+    if isinstance(x, jax.core.Tracer):
+        a = jnp.asarray(x, dtype=dtype)
+        return a.reshape((1,) * (ndmin - a.ndim) + a.shape) if a.ndim < ndmin else a
+    if isinstance(x, jax.Array) and x.dtype == dtype and x.ndim >= ndmin:
+        return x
+    return jax.device_put(np.array(x, dtype=dtype, ndmin=ndmin))
+
+
 def matvec(a: jax.Array, v: jax.Array) -> jax.Array:
     """``a @ v`` for the small matrices of a model's right-hand side, as a fused sum.
 

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._core.numerics import float_array
+
 Weights = Float[Array, "n_features n_channels"]
 #: Newton steps of the generic `AbstractMirrorMap.grad_conjugate`, and of the elastic net's
 #: scalar equation, which converges from below, monotonically: in at most 18 steps over
@@ -110,10 +112,10 @@ class ElasticNet(AbstractMirrorMap):
     xi: Float[Array, " n_channels"]
 
     def __init__(self, *, alpha, beta, eps, xi):
-        self.alpha = jnp.asarray(alpha, dtype=float)
-        self.beta = jnp.asarray(beta, dtype=float)
-        self.eps = jnp.asarray(eps, dtype=float)
-        self.xi = jnp.atleast_1d(jnp.asarray(xi, dtype=float))
+        self.alpha = float_array(alpha)
+        self.beta = float_array(beta)
+        self.eps = float_array(eps)
+        self.xi = float_array(xi, ndmin=1)
 
     def __check_init__(self):
         if self.xi.ndim != 1:

@@ -20,7 +20,6 @@ import math
 
 import numpy as np
 from jaxtyping import Bool, Float
-from scipy.ndimage import minimum_filter1d
 
 from .._core.errors import ShapeError
 
@@ -45,6 +44,10 @@ def _check(t, statistic):
 
 def trailing_minimum(statistic: Float[np.ndarray, "N c"], n: int) -> Float[np.ndarray, "N c"]:
     """min over the last ``n`` samples (fewer at the start) of each column."""
+    # imported here: scipy.ndimage takes 0.3 to 0.4 s to import, most of what importing
+    # this package costs, and a process that makes no decision should not pay it
+    from scipy.ndimage import minimum_filter1d
+
     return minimum_filter1d(statistic, size=n, axis=0, mode="nearest", origin=(n - 1) // 2)
 
 

@@ -41,6 +41,7 @@ from ._stages import decide as decide
 from ._stages import fault_activity as fault_activity
 from ._stages import fault_free_peaks as fault_free_peaks
 from ._stages import figure_png as figure_png
+from ._stages import import_figures_and_decisions as import_figures_and_decisions
 from ._stages import observation_threads as observation_threads
 from ._stages import peaks_of as peaks_of
 from ._stages import thresholds_of as thresholds_of

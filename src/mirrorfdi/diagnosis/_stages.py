@@ -144,6 +144,15 @@ def fault_activity(truth: Mapping[str, np.ndarray] | None, shape: tuple[int, int
     )
 
 
+def import_figures_and_decisions() -> None:
+    """Import what a diagnosis's figures and decisions need (matplotlib, scipy.ndimage;
+    about 0.9 s in a fresh process), for a thread that would otherwise wait while the
+    observers compute: the interpreter is free while a compiled program runs."""
+    import scipy.ndimage  # noqa: F401
+
+    from .. import plots  # noqa: F401
+
+
 #: The resolution of a diagnosis's figures (dots per inch).
 FIGURE_DPI = 100
 

@@ -11,10 +11,11 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.errors import ConfigurationError, ShapeError
-from .._core.numerics import traced_once
+from .._core.numerics import float_array, traced_once
 from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
@@ -118,27 +119,27 @@ class AdaptiveObserver(AbstractObserver):
         dual: bool = False,
         step_share: float | None = None,
     ):
-        self.gain = jnp.asarray(gain, dtype=float)
+        self.gain = float_array(gain)
         n = self.gain.shape[0]
-        self.metric = jnp.eye(n) if metric is None else jnp.asarray(metric, dtype=float)
+        self.metric = float_array(np.eye(n) if metric is None else metric)
         self.actuator_features, self.sensor_features = actuator_features, sensor_features
         self.actuator_map = Euclidean() if actuator_map is None else actuator_map
         self.sensor_map = Euclidean() if sensor_map is None else sensor_map
-        self.gamma_a = jnp.atleast_1d(jnp.asarray(gamma_a, dtype=float))
-        self.gamma_s = jnp.atleast_1d(jnp.asarray(gamma_s, dtype=float))
-        self.sigma_a = jnp.asarray(sigma_a, dtype=float)
-        self.sigma_s = jnp.asarray(sigma_s, dtype=float)
-        self.x_hat0 = jnp.asarray(x_hat0, dtype=float)
-        self.normalisation = None if normalisation is None else jnp.asarray(normalisation, float)
-        self.wa0 = None if wa0 is None else jnp.asarray(wa0, dtype=float)
-        self.ws0 = None if ws0 is None else jnp.asarray(ws0, dtype=float)
+        self.gamma_a = float_array(gamma_a, ndmin=1)
+        self.gamma_s = float_array(gamma_s, ndmin=1)
+        self.sigma_a = float_array(sigma_a)
+        self.sigma_s = float_array(sigma_s)
+        self.x_hat0 = float_array(x_hat0)
+        self.normalisation = None if normalisation is None else float_array(normalisation)
+        self.wa0 = None if wa0 is None else float_array(wa0)
+        self.ws0 = None if ws0 is None else float_array(ws0)
         self.actuator_mask = _mask("actuator_mask", actuator_mask)
         self.sensor_mask = _mask("sensor_mask", sensor_mask)
         if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
             raise ValueError(f"substeps must be a positive int, got {substeps!r}.")
         self.substeps = substeps
-        self.warmup = jnp.asarray(warmup, dtype=float)
-        if self.warmup.shape != () or not bool(self.warmup >= 0.0):  # False for NaN too
+        self.warmup = float_array(warmup)
+        if self.warmup.shape != () or not np.asarray(self.warmup) >= 0.0:  # False for NaN too
             raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
         self.dual = bool(dual)
         if step_share is not None and not (
@@ -168,7 +169,7 @@ class AdaptiveObserver(AbstractObserver):
                 raise ShapeError(
                     f"{name} must have shape {shape} (features x channels), got {mask.shape}."
                 )
-            if prior is not None and bool(jnp.any((mask == 0.0) & (prior != 0.0))):
+            if prior is not None and np.any((np.asarray(mask) == 0.0) & (np.asarray(prior) != 0.0)):
                 raise ConfigurationError(
                     f"the prior is nonzero where {name} is 0 (a weight the mask holds at zero)."
                 )
@@ -327,10 +328,10 @@ def _mask(name, mask):
     """A mask of 0 and 1 as floats (``None`` stays ``None``)."""
     if mask is None:
         return None
-    mask = jnp.asarray(mask, dtype=float)
-    if mask.ndim != 2 or not bool(jnp.all((mask == 0.0) | (mask == 1.0))):
+    values = np.asarray(mask, dtype=float)
+    if values.ndim != 2 or not np.all((values == 0.0) | (values == 1.0)):
         raise ValueError(
             f"{name} must be a 2-d array of 0 and 1 (features x channels), got shape "
-            f"{mask.shape} with values {jnp.unique(mask).tolist()[:6]}."
+            f"{values.shape} with values {np.unique(values).tolist()[:6]}."
         )
-    return mask
+    return float_array(mask)

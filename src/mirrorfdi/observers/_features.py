@@ -4,9 +4,11 @@ import abc
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.errors import ConfigurationError
+from .._core.numerics import float_array
 from .._core.types import Input, State
 
 
@@ -66,14 +68,12 @@ class Rescaled(AbstractFeatures):
     n_features: int = eqx.field(static=True)
 
     def __init__(self, features: AbstractFeatures, scale):
-        scale = jnp.asarray(scale, dtype=float)
+        scale = _positive_scale(scale)
         if scale.shape != (features.n_features,):
             raise ConfigurationError(
                 f"scale needs one value per feature, shape ({features.n_features},); "
                 f"got shape {scale.shape}."
             )
-        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
-            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
         self.features, self.scale, self.n_features = features, scale, features.n_features
 
     def __call__(self, x_hat: State, u: Input) -> Float[Array, " n_features"]:
@@ -125,14 +125,12 @@ class ChannelInputAndBias(AbstractFeatures):
 
     def __init__(self, inputs, scale):
         self.inputs = tuple(int(i) for i in inputs)
-        scale = jnp.asarray(scale, dtype=float)
+        scale = _positive_scale(scale)
         if scale.shape != (len(self.inputs),):
             raise ConfigurationError(
                 f"scale needs one value per channel, shape ({len(self.inputs)},); got "
                 f"shape {scale.shape}."
             )
-        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
-            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
         self.scale = scale
 
     @property
@@ -152,9 +150,7 @@ class ChannelConstants(AbstractFeatures):
     scale: Float[Array, " q"]
 
     def __init__(self, scale):
-        scale = jnp.atleast_1d(jnp.asarray(scale, dtype=float))
-        if not bool(jnp.all(jnp.isfinite(scale) & (scale > 0))):
-            raise ConfigurationError(f"scale must be finite and positive, got {scale}.")
+        scale = _positive_scale(scale, ndmin=1)
         self.scale = scale
 
     @property
@@ -170,3 +166,11 @@ def channel_mask(n_channels: int, per_channel: int) -> Float[Array, "n_features 
     """The block-diagonal mask of features that come ``per_channel`` to a channel, in
     channel order (`ChannelInputAndBias`: 2, `ChannelConstants`: 1)."""
     return jnp.kron(jnp.eye(n_channels), jnp.ones((per_channel, 1)))
+
+
+def _positive_scale(scale, ndmin: int = 0):
+    """``scale`` as a float array, refused unless every value is finite and positive."""
+    values = np.array(scale, dtype=float, ndmin=ndmin)
+    if not np.all(np.isfinite(values) & (values > 0)):
+        raise ConfigurationError(f"scale must be finite and positive, got {values}.")
+    return float_array(scale, ndmin=ndmin)

@@ -22,10 +22,11 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ..._core.errors import ConfigurationError
-from ..._core.numerics import array_module, device_array, matvec
+from ..._core.numerics import array_module, device_array, float_array, matvec
 from ..._core.types import Input, Output, Scalar, ScalarLike, State
 from ...simulation import AbstractController, Noise
 from ...systems import FaultScenario, ScenarioDistribution, loss_of_effectiveness, sinusoid
@@ -72,9 +73,9 @@ class SinusoidalReference(eqx.Module):
         angular_frequency=REFERENCE_FREQUENCY,
         phase=REFERENCE_PHASE,
     ):
-        self.amplitude = jnp.asarray(amplitude, dtype=float)
-        self.angular_frequency = jnp.asarray(angular_frequency, dtype=float)
-        self.phase = jnp.asarray(phase, dtype=float)
+        self.amplitude = float_array(amplitude)
+        self.angular_frequency = float_array(angular_frequency)
+        self.phase = float_array(phase)
 
     def __call__(self, t: ScalarLike) -> tuple[Float[Array, " 3"], Float[Array, " 3"]]:
         """Reference attitude and attitude rate at ``t``."""
@@ -188,8 +189,9 @@ def measurement_noise(
 ) -> Noise:
     """White measurement noise on attitude (rad) and rates (rad/s); no process noise."""
     system = Spacecraft() if system is None else system
-    std = jnp.concatenate([jnp.full(3, attitude_std), jnp.full(3, rate_std)])[: system.n_outputs]
-    return Noise(measurement_std=std, process_std=jnp.zeros(system.n_states))
+    std = np.concatenate([np.full(3, attitude_std), np.full(3, rate_std)])[: system.n_outputs]
+    zeros = np.zeros(system.n_states)
+    return Noise(measurement_std=float_array(std), process_std=float_array(zeros))
 
 
 def control_steps(control_rate: float, dt: float = DT) -> int:

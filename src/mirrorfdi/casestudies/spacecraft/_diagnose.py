@@ -226,8 +226,13 @@ def diagnose(
     bases the wheel decisions on the tachometers when the file has wheel speeds and their
     torque balance holds, ``"observer"`` always on the estimator.
     """
-    from ...diagnosis import fault_activity, figure_png, observation_threads, write_diagnosis
-    from ...plots import estimates_plot, event_timeline_plot
+    from ...diagnosis import (
+        fault_activity,
+        figure_png,
+        import_figures_and_decisions,
+        observation_threads,
+        write_diagnosis,
+    )
     from . import DT, OBSERVER_RATE, Spacecraft, control_steps
     from ._telemetry import read
 
@@ -321,6 +326,8 @@ def diagnose(
         threshold = _thresholds_from_file(thresholds, method, names)
 
     def estimates_figure(r):
+        from ...plots import estimates_plot
+
         return estimates_plot(
             model,
             r,
@@ -337,6 +344,7 @@ def diagnose(
     with ThreadPoolExecutor(observation_threads()) as pool, ThreadPoolExecutor(1) as waiting:
         # the calibration runs are simulated while the observer is checked and built
         simulations = start_calibration_runs(plan, est.method, est.trained, calibration_cache, pool)
+        waiting.submit(import_figures_and_decisions)  # while this thread checks and traces
         try:
             contraction = None
             if method in ("md", "gd"):
@@ -466,6 +474,8 @@ def diagnose(
         n = model.n_actuator_faults
         active_runs = {"fa_active": active[:, :n], "fs_active": active[:, n:]}
         result["metrics"] = evaluate({**r, **true, **active_runs}, det, model)
+    from ...plots import event_timeline_plot
+
     figures["events.png"] = event_timeline_plot(
         r["t"], {method.upper(): det.alarm}, active, names, title=f"alarms: {Path(path).name}"
     )

@@ -6,8 +6,6 @@ loop (`observer_design`), and its fixed or learned features with each wheel's ow
 import functools
 from pathlib import Path
 
-import jax.numpy as jnp
-
 from ..._core.errors import ConfigurationError
 from ._model import Spacecraft
 
@@ -197,7 +195,7 @@ def observer(
     scale = np.where([k is not None for k in torque_of_row], p["torque_feature"], 1.0)
     scale[-1] = p["bias_feature"]  # both feature maps end with their constant
     if np.any(scale != 1.0):
-        phi_a = Rescaled(phi_a, jnp.asarray(scale))
+        phi_a = Rescaled(phi_a, scale)
         wa0 = None if wa0 is None else wa0 / scale[:, None]
     if system.measured_wheel_speeds:
         torques = range(commands.n_inputs)
@@ -210,8 +208,8 @@ def observer(
         wa0=wa0,
         ws0=ws0,
         actuator_mask=mask,
-        gamma_a=jnp.full(system.n_actuator_faults, p["gamma_a"]),
-        gamma_s=jnp.full(system.n_sensor_faults, p["gamma_s"]),
+        gamma_a=np.full(system.n_actuator_faults, p["gamma_a"]),
+        gamma_s=np.full(system.n_sensor_faults, p["gamma_s"]),
         sigma_a=p["sigma_a"],
         sigma_s=p["sigma_s"],
         normalisation=p["normalisation"],
