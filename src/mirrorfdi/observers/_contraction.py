@@ -22,10 +22,10 @@ import zipfile
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._core.errors import ConfigurationError
+from .._core.numerics import float_array
 from ..systems import AbstractControlAffineSystem, validate_system
 
 
@@ -42,14 +42,14 @@ class ContractionDesign:
 
 
 def _jacobians(system, xs, us):
-    fa0 = jnp.zeros(system.n_actuator_faults)
+    fa0 = float_array(np.zeros(system.n_actuator_faults))
 
     def one(x, u):
         a = jax.jacfwd(lambda x_: system.dynamics(x_, u, fa0))(x)
         c = jax.jacfwd(system.h)(x)
         return a, c
 
-    a, c = jax.jit(jax.vmap(one))(jnp.asarray(xs, float), jnp.asarray(us, float))
+    a, c = jax.jit(jax.vmap(one))(float_array(xs), float_array(us))
     return np.asarray(a), np.asarray(c)
 
 
