@@ -5,11 +5,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def _any_traced(values) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in jax.tree.leaves(values))
+
+
 def array_module(*values):
     """NumPy for concrete values, jax.numpy when any is traced: a model built outside a
     trace then computes its derived constants without a small XLA program per operation
     (the first `Spacecraft()` of a process spent 0.27 s compiling or loading them)."""
-    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
+    return jnp if _any_traced(values) else np
 
 
 def traced_once(fun, *values):
@@ -19,8 +23,7 @@ def traced_once(fun, *values):
     traced once and called, and XLA inlines the calls: the same compiled program, for a
     fraction of the tracing (the co-simulation's went from 2.2 to 0.7 s, measured). Outside
     a trace ``fun`` runs as it is, rather than being compiled for one call."""
-    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree.leaves(values))
-    return jax.jit(fun) if traced else fun
+    return jax.jit(fun) if _any_traced(values) else fun
 
 
 def device_array(x) -> jax.Array:
@@ -46,7 +49,7 @@ def float_array(x, ndmin: int = 0) -> jax.Array:
         return a.reshape((1,) * (ndmin - a.ndim) + a.shape) if a.ndim < ndmin else a
     if isinstance(x, jax.Array) and x.dtype == dtype and x.ndim >= ndmin:
         return x
-    return jax.device_put(np.array(x, dtype=dtype, ndmin=ndmin))
+    return device_array(np.array(x, dtype=dtype, ndmin=ndmin))
 
 
 def matvec(a: jax.Array, v: jax.Array) -> jax.Array:
