@@ -21,6 +21,7 @@ import jax.scipy.linalg as jsl
 from jaxtyping import Array, Float
 
 from .._core.errors import ShapeError
+from .._core.numerics import float_array
 from ..simulation import RK4, AbstractObserver
 
 
@@ -59,10 +60,10 @@ class _AugmentedFilter(AbstractObserver):
     def __init__(self, *, x_hat0, P0, q, R):
         """``P0`` and ``q`` (per second) are the diagonals over $z = (x, \\eta, f_s)$, ``R``
         the measurement-noise variances (diagonal), in the squared units of each entry."""
-        self.x_hat0 = jnp.asarray(x_hat0, dtype=float)
-        self.P0 = jnp.asarray(P0, dtype=float)
-        self.q = jnp.asarray(q, dtype=float)
-        self.R = jnp.asarray(R, dtype=float)
+        self.x_hat0 = float_array(x_hat0)
+        self.P0 = float_array(P0)
+        self.q = float_array(q)
+        self.R = float_array(R)
 
     def _check(self, system):
         n_aug = system.n_states + system.n_actuator_faults + system.n_sensor_faults
