@@ -138,3 +138,35 @@ def test_case_study_filters_put_the_start_error_in_the_attitude_not_the_sensors(
     # half of 5 mrad: measured 2.44 / 2.50 / 2.50 mrad in roll / pitch / yaw (the attitude
     # enters the dynamics only through the kinematics, so the split barely moves)
     assert 2.3e-3 < fs_peak < 2.6e-3 and 2.3e-3 < attitude_error < 2.6e-3
+
+
+def test_the_ekf_traces_its_model_once_per_step(monkeypatch):
+    # each Jacobian brings its function's value along: the measurement and the transition
+    # are traced once each, not once for the Jacobian and again for the value
+    system = LinearSystem(A, B, C, E, actuator_fault_inputs=())
+    calls = {"output": 0, "dynamics": 0}
+    for name in calls:
+        original = getattr(type(system), name)
+
+        def counted(self, *args, _name=name, _original=original, **kwargs):
+            calls[_name] += 1
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(type(system), name, counted)
+    ekf = AugmentedEKF(x_hat0=np.zeros(2), P0=np.ones(3), q=np.full(3, 1e-4), R=np.full(2, 1e-4))
+    state = ekf.init(system, 0.0)
+    y, u = jnp.array([0.1, -0.2]), jnp.array([0.3])
+    stepped = jax.jit(lambda s: ekf.step(system, s, 0.0, y, u, DT))(state)
+    assert calls == {"output": 1, "dynamics": 1}
+    # and the step is the one the value and the Jacobian give separately
+    z, p = state.z, state.P
+    h = jax.jacfwd(lambda z_: ekf._measure(system, z_))(z)
+    s = h @ p @ h.T + np.diag(ekf.R)
+    k = p @ h.T @ np.linalg.inv(s)
+    z_upd = z + k @ (y - ekf._measure(system, z))
+    f = jax.jacfwd(lambda z_: ekf._transition(system, z_, u, DT))(z_upd)
+    # a dense inverse against Cholesky solves: rounding only
+    np.testing.assert_allclose(stepped.z, ekf._transition(system, z_upd, u, DT), atol=1e-14)
+    i_kh = np.eye(3) - k @ h
+    p_upd = i_kh @ p @ i_kh.T + k @ np.diag(ekf.R) @ k.T
+    np.testing.assert_allclose(stepped.P, f @ p_upd @ f.T + np.diag(ekf.q) * DT, atol=1e-13)

@@ -117,19 +117,31 @@ class AugmentedEKF(_AugmentedFilter):
         del t
         z, p = state.z, state.P
         r = jnp.diag(self.R)
-        h = jax.jacfwd(lambda z_: self._measure(system, z_))(z)
+        # each Jacobian brings its function's value along (traced once, not twice)
+        h, y_hat = jax.jacfwd(_with_value(lambda z_: self._measure(system, z_)), has_aux=True)(z)
         s = _sym(h @ p @ h.T + r)
         chol = jsl.cho_factor(s, lower=True)
         k = jsl.cho_solve(chol, h @ p).T  # P H^T S^-1, as S is symmetric
-        z = z + k @ (y - self._measure(system, z))
+        z = z + k @ (y - y_hat)
         i_kh = jnp.eye(z.shape[0]) - k @ h
         p = _sym(i_kh @ p @ i_kh.T + k @ r @ k.T)  # Joseph form
-        f = jax.jacfwd(lambda z_: self._transition(system, z_, u, dt))(z)
-        z = self._transition(system, z, u, dt)
+        transition = _with_value(lambda z_: self._transition(system, z_, u, dt))
+        f, z = jax.jacfwd(transition, has_aux=True)(z)
         p = _sym(f @ p @ f.T + jnp.diag(self.q * dt))
         return KalmanState(
             z=z, P=p, n_states=state.n_states, n_actuator_faults=state.n_actuator_faults
         )
+
+
+def _with_value(fun):
+    """``z -> (fun(z), fun(z))`` from one call: `jax.jacfwd` with ``has_aux`` then gives
+    the Jacobian and the value together."""
+
+    def both(z):
+        value = fun(z)
+        return value, value
+
+    return both
 
 
 def sigma_points(mean, cov, *, alpha=1.0, beta=2.0, kappa=0.0):
