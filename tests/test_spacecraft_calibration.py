@@ -5,6 +5,7 @@ calibration is found again without simulating anything."""
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _calibration as cal
@@ -55,3 +56,84 @@ def test_runs_started_ahead_calibrate_as_runs_made_where_observed(tmp_path):
         assert other is not None
         for f in other:
             f.cancel()
+
+
+def test_the_runs_step_as_long_as_the_record_and_the_control_period_allow():
+    for every, control_every, steps in [
+        (10, 10, 10),  # 100 Hz telemetry, 100 Hz control: 10 ms steps
+        (10, 1, 1),  # a loop at the simulator's 1 kHz
+        (10, 20, 10),  # 50 Hz control, 100 Hz telemetry
+        (50, 50, 10),  # 20 Hz: never longer than MAX_STEP_S = 10 ms
+        (50, 25, 5),  # the longest whole divisor of 25 steps within 10 ms
+        (4, 6, 2),
+        (7, 7, 7),
+    ]:
+        plan = cal.dataclasses.replace(PLAN, every=every, control_every=control_every)
+        assert plan.steps_per_step == steps, (every, control_every)
+        assert plan.step_s == pytest.approx(steps * sc.DT)
+        assert plan.to_json()["step_s"] == plan.step_s
+    assert "(integrated in steps of 0.01 s)" in PLAN.describe()
+
+
+@pytest.mark.parametrize("wheel_speed_max", [None, 300 * 2 * np.pi / 60])
+def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max):
+    """Without noise, the run integrated in 10 ms steps against the same plant, manoeuvre and
+    start integrated at the simulator's 1 ms (`run_scenario` called with `DT`): between two
+    control updates the plant integrates a held command, so only RK4's error differs. Over
+    60 s it was 2e-14 rad without wheel momentum and 1.8e-10 rad at 300 rad/s (the
+    constant `MAX_STEP_S` says more); these 7 s allow 1e-11 rad and 1e-10 N m."""
+    plan = cal.dataclasses.replace(
+        PLAN, attitude_noise=0.0, rate_noise=0.0, wheel_speed_max=wheel_speed_max, runs=1
+    )
+    assert plan.steps_per_step == 10
+    (t, y, u, speeds), _ = cal.calibration_run(plan, 0)
+    calls = []
+    run_scenario = sc.run_scenario
+
+    def at_one_ms(name, **kw):
+        calls.append(kw["dt"])
+        kw.update(dt=sc.DT, save_every=plan.every)
+        return run_scenario(name, **kw)
+
+    sc.run_scenario = at_one_ms
+    try:
+        (t1, y1, u1, speeds1), _ = cal.calibration_run(plan, 0)
+    finally:
+        sc.run_scenario = run_scenario
+    assert calls == [plan.step_s]  # what the run asks for; the reference took 1 ms
+    np.testing.assert_allclose(t1, t, rtol=0, atol=1e-12)
+    assert np.abs(y1 - y).max() < 1e-11
+    assert np.abs(u1 - u).max() < 1e-10
+    assert np.abs(y).max() > 1e-3  # a run that moves
+    if wheel_speed_max is not None:
+        assert np.abs(speeds1 - speeds).max() < 1e-9
+
+
+def test_the_first_run_is_traced_alone():
+    """The runs after the first start once it has finished: two threads that call a new
+    program at once would each trace it."""
+    import threading
+    import time
+
+    events, lock = [], threading.Lock()
+    run = cal.calibration_run
+
+    def timed(plan, i):
+        with lock:
+            events.append(("start", i))
+        time.sleep(0.05)
+        with lock:
+            events.append(("end", i))
+        return ("record", i), {}
+
+    cal.calibration_run = timed
+    try:
+        plan = cal.dataclasses.replace(PLAN, runs=4)
+        with ThreadPoolExecutor(2) as pool:
+            futures = cal.start_calibration_runs(plan, "md", None, None, pool)
+            results = [f.result() for f in futures]
+    finally:
+        cal.calibration_run = run
+    assert [r[0] for r in results] == [("record", i) for i in range(4)]
+    assert events[:2] == [("start", 0), ("end", 0)]
+    assert sorted(i for kind, i in events if kind == "start") == [0, 1, 2, 3]

@@ -33,8 +33,18 @@ PLANT_TOLERANCE = {
 #: The manoeuvre of a run: the case study's reference with its amplitudes scaled by
 #: U[0.5, 1.5] per axis and uniform phases, as for the learned features' training data.
 REFERENCE_SCALE = (0.5, 1.5)
-#: The layout of a cached calibration: raise it when what `calibrate` stores changes.
-CACHE_FORMAT = 1
+#: The layout of a cached calibration: raise it when what `calibrate` stores changes, or
+#: the runs it comes from (2: the runs integrated in `CalibrationPlan.step_s`, not 1 ms).
+CACHE_FORMAT = 2
+#: s: the longest step the calibration runs are integrated in. Between control updates the
+#: plant integrates a held command, so RK4 steps as long as the control period are as exact
+#: as the simulator's 1 ms ones where the dynamics are slow: on 60 s fault-free runs of the
+#: plan of a 100 Hz file (100 Hz control, no noise), 10 ms steps against 1 ms moved the
+#: recorded outputs by at most 2e-14 rad without wheel momentum, and with wheels drawn in
+#: +-100, 300, 600 and 1000 rad/s by 3.5e-12, 1.8e-10, 2.8e-7 and 1.2e-6 rad (the
+#: gyroscopic coupling of fast wheels; 7.3e-8 at 5 ms and 1000 rad/s), against the
+#: 1e-4 rad of noise the runs carry; a run took 0.08 to 0.13 s instead of 0.42 to 0.53 s.
+MAX_STEP_S = 0.01
 #: The wheel-speed range of the calibration runs is the file's, rounded up to this (rad/s:
 #: 100 rpm), and the noise the file's, to the nearest of 10 steps per decade, so that the
 #: files of one spacecraft share a calibration (``calibration_cache``).
@@ -91,8 +101,26 @@ class CalibrationPlan:
 
         return (self.n_samples - 1) * self.every * DT
 
+    @property
+    def steps_per_step(self) -> int:
+        """The runs' integration step in the simulator's `DT`: the largest that divides both
+        the record interval ``every`` and the control period, at most `MAX_STEP_S` (1 for a
+        loop at the simulator's rate)."""
+        from . import DT
+
+        common = math.gcd(self.every, self.control_every)
+        longest = max(1, int(MAX_STEP_S / DT + 1e-9))
+        return max(k for k in range(1, min(common, longest) + 1) if common % k == 0)
+
+    @property
+    def step_s(self) -> float:
+        """s: the runs' RK4 step (`steps_per_step`)."""
+        from . import DT
+
+        return self.steps_per_step * DT
+
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        return dataclasses.asdict(self) | {"step_s": self.step_s}
 
     def key(self, method: str, trained: Path | None) -> str:
         """What names a calibration in a cache: the plan, the method, the estimators and the
@@ -119,9 +147,9 @@ class CalibrationPlan:
         )
         return (
             f"{self.runs} fault-free runs of {self.horizon:g} s, recorded every "
-            f"{self.every * DT:g} s, the control loop at {1 / (self.control_every * DT):g} Hz "
-            f"with a zero-order hold, white noise of {self.attitude_noise:.3g} rad and "
-            f"{self.rate_noise:.3g} rad/s"
+            f"{self.every * DT:g} s (integrated in steps of {self.step_s:g} s), the control "
+            f"loop at {1 / (self.control_every * DT):g} Hz with a zero-order hold, white "
+            f"noise of {self.attitude_noise:.3g} rad and {self.rate_noise:.3g} rad/s"
             + (
                 f" ({self.wheel_speed_noise:.3g} rad/s on the wheel speeds)"
                 if self.wheel_speed_noise
@@ -174,7 +202,7 @@ def calibration_run(plan: CalibrationPlan, i: int):
     run = run_scenario(
         "nominal",
         horizon=plan.horizon,
-        dt=DT,
+        dt=plan.step_s,
         seed=plan.seed + i,
         attitude_noise=plan.attitude_noise,
         rate_noise=plan.rate_noise,
@@ -183,7 +211,7 @@ def calibration_run(plan: CalibrationPlan, i: int):
         wheel_speed0=None if speed0 is None else jnp.asarray(speed0),
         plant=plant,
         reference=reference,
-        save_every=plan.every,
+        save_every=plan.every // plan.steps_per_step,
     )
     tr = run.trajectory
     speeds = None
@@ -226,10 +254,19 @@ def start_calibration_runs(
 ) -> list[Future] | None:
     """The simulations of ``plan``'s runs, started in ``pool`` (`calibration_run`, in
     order); None when there is no plan or the ``cache`` holds its calibration already. A
-    diagnosis starts them first, so that they run while its observer is checked and built."""
+    diagnosis starts them first, so that they run while its observer is checked and built.
+    The first run is traced and compiled alone: the others wait for it, since threads that
+    call one program for the first time at once each trace it, and tracing holds the
+    interpreter lock."""
     if plan is None or load_cached(cache, plan.key(method, trained)) is not None:
         return None
-    return [pool.submit(calibration_run, plan, i) for i in range(plan.runs)]
+    first = pool.submit(calibration_run, plan, 0)
+
+    def after_the_first(i):
+        first.result()
+        return calibration_run(plan, i)
+
+    return [first] + [pool.submit(after_the_first, i) for i in range(1, plan.runs)]
 
 
 def calibrate(est, plan: CalibrationPlan, cache, say, pool=None, simulations=None):
