@@ -69,7 +69,7 @@ def test_the_runs_step_as_long_as_the_record_and_the_control_period_allow():
         (7, 7, 7),
     ]:
         plan = cal.dataclasses.replace(PLAN, every=every, control_every=control_every)
-        assert plan.steps_per_step == steps, (every, control_every)
+        assert plan.step_in_dt == steps, (every, control_every)
         assert plan.step_s == pytest.approx(steps * sc.DT)
         assert plan.to_json()["step_s"] == plan.step_s
     assert "(integrated in steps of 0.01 s)" in PLAN.describe()
@@ -85,7 +85,7 @@ def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max)
     plan = cal.dataclasses.replace(
         PLAN, attitude_noise=0.0, rate_noise=0.0, wheel_speed_max=wheel_speed_max, runs=1
     )
-    assert plan.steps_per_step == 10
+    assert plan.step_in_dt == 10
     (t, y, u, speeds), _ = cal.calibration_run(plan, 0)
     calls = []
     run_scenario = sc.run_scenario

@@ -102,7 +102,7 @@ class CalibrationPlan:
         return (self.n_samples - 1) * self.every * DT
 
     @property
-    def steps_per_step(self) -> int:
+    def step_in_dt(self) -> int:
         """The runs' integration step in the simulator's `DT`: the largest that divides both
         the record interval ``every`` and the control period, at most `MAX_STEP_S` (1 for a
         loop at the simulator's rate)."""
@@ -114,10 +114,10 @@ class CalibrationPlan:
 
     @property
     def step_s(self) -> float:
-        """s: the runs' RK4 step (`steps_per_step`)."""
+        """s: the runs' RK4 step (`step_in_dt`)."""
         from . import DT
 
-        return self.steps_per_step * DT
+        return self.step_in_dt * DT
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self) | {"step_s": self.step_s}
@@ -211,7 +211,7 @@ def calibration_run(plan: CalibrationPlan, i: int):
         wheel_speed0=None if speed0 is None else jnp.asarray(speed0),
         plant=plant,
         reference=reference,
-        save_every=plan.every // plan.steps_per_step,
+        save_every=plan.every // plan.step_in_dt,
     )
     tr = run.trajectory
     speeds = None
