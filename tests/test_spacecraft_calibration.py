@@ -76,7 +76,7 @@ def test_the_runs_step_as_long_as_the_record_and_the_control_period_allow():
 
 
 @pytest.mark.parametrize("wheel_speed_max", [None, 300 * 2 * np.pi / 60])
-def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max):
+def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max, monkeypatch):
     """Without noise, the run integrated in 10 ms steps against the same plant, manoeuvre and
     start integrated at the simulator's 1 ms (`run_scenario` called with `DT`): between two
     control updates the plant integrates a held command, so only RK4's error differs. Over
@@ -95,11 +95,8 @@ def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max)
         kw.update(dt=sc.DT, save_every=plan.every)
         return run_scenario(name, **kw)
 
-    sc.run_scenario = at_one_ms
-    try:
-        (t1, y1, u1, speeds1), _ = cal.calibration_run(plan, 0)
-    finally:
-        sc.run_scenario = run_scenario
+    monkeypatch.setattr(sc, "run_scenario", at_one_ms)
+    (t1, y1, u1, speeds1), _ = cal.calibration_run(plan, 0)
     assert calls == [plan.step_s]  # what the run asks for; the reference took 1 ms
     np.testing.assert_allclose(t1, t, rtol=0, atol=1e-12)
     assert np.abs(y1 - y).max() < 1e-11
@@ -109,14 +106,13 @@ def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max)
         assert np.abs(speeds1 - speeds).max() < 1e-9
 
 
-def test_the_first_run_is_traced_alone():
+def test_the_first_run_is_traced_alone(monkeypatch):
     """The runs after the first start once it has finished: two threads that call a new
     program at once would each trace it."""
     import threading
     import time
 
     events, lock = [], threading.Lock()
-    run = cal.calibration_run
 
     def timed(plan, i):
         with lock:
@@ -126,14 +122,11 @@ def test_the_first_run_is_traced_alone():
             events.append(("end", i))
         return ("record", i), {}
 
-    cal.calibration_run = timed
-    try:
-        plan = cal.dataclasses.replace(PLAN, runs=4)
-        with ThreadPoolExecutor(2) as pool:
-            futures = cal.start_calibration_runs(plan, "md", None, None, pool)
-            results = [f.result() for f in futures]
-    finally:
-        cal.calibration_run = run
+    monkeypatch.setattr(cal, "calibration_run", timed)
+    plan = cal.dataclasses.replace(PLAN, runs=4)
+    with ThreadPoolExecutor(2) as pool:
+        futures = cal.start_calibration_runs(plan, "md", None, None, pool)
+        results = [f.result() for f in futures]
     assert [r[0] for r in results] == [("record", i) for i in range(4)]
     assert events[:2] == [("start", 0), ("end", 0)]
     assert sorted(i for kind, i in events if kind == "start") == [0, 1, 2, 3]
