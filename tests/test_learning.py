@@ -139,6 +139,33 @@ def test_save_and_load_round_trip(trained, tmp_path):
         load_estimators(tmp_path, SYSTEM)
 
 
+def test_a_batch_runs_each_layer_of_the_shipped_networks_as_one_matrix_product():
+    """Under `vmap` every layer of a learned feature map, and its output transform, is one
+    matrix product with the runs as a free dimension (the shared weights unbatched), not a
+    batch of per-run products: the layout that lets a batch amortise the layers
+    (docs/benchmarks.md). Read from the compiled program; the batched features equal the
+    runs' own to rounding."""
+    import re
+
+    from mirrorfdi.casestudies.spacecraft._observer import TRAINED_DIR
+
+    runs = 8
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(0.0, 1e-2, (runs, 6)), rng.normal(0.0, 0.02, (runs, 4))
+    for estimator in load_estimators(TRAINED_DIR, SYSTEM)[:2]:
+        features = estimator.features
+        batched = jax.jit(jax.vmap(features))
+        hlo = batched.lower(x, u).compile().as_text()
+        dots = re.findall(r"= f64\[([\d,]*)\]\S* dot\([^)]*\)([^\n]*)", hlo)
+        assert len(dots) == len(features.layers) + 1, hlo
+        for shape, attributes in dots:
+            dims = [int(d) for d in shape.split(",")]
+            assert len(dims) == 2 and runs in dims, shape
+            assert "batch_dims" not in attributes, attributes
+        one_by_one = np.stack([features(x[i], u[i]) for i in range(runs)])
+        np.testing.assert_allclose(batched(x, u), one_by_one, rtol=1e-13, atol=1e-15)
+
+
 def test_whitening_keeps_the_span_and_the_passthrough_and_whitens_the_rest():
     from mirrorfdi.learning import LearnedFeatures
 
