@@ -6,7 +6,7 @@ whether it is one product over all runs (the runs a free dimension, the other op
 or a batch of per-run products (``lhs_batch_dims``, each run's own matrix). Also counts the
 fused kernels and loops. No timing: the layout alone.
 
-Run: .venv/bin/python benchmarks/batch_layout.py   (about 20 seconds on 2 cores)
+Run: .venv/bin/python benchmarks/batch_layout.py   (about 10 seconds on 2 cores)
 """
 
 import collections

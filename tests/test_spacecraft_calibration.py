@@ -80,8 +80,9 @@ def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max,
     """Without noise, the run integrated in 10 ms steps against the same plant, manoeuvre and
     start integrated at the simulator's 1 ms (`run_scenario` called with `DT`): between two
     control updates the plant integrates a held command, so only RK4's error differs. Over
-    60 s it was 2e-14 rad without wheel momentum and 1.8e-10 rad at 300 rad/s (the
-    constant `MAX_STEP_S` says more); these 7 s allow 1e-11 rad and 1e-10 N m."""
+    these 7 s it was 8e-15 rad and 5e-14 N m without wheel momentum, and 6.6e-14 rad,
+    3.2e-13 N m and 4.4e-12 rad/s with the wheels at up to 300 rpm (over 60 s at 300 rad/s,
+    1.8e-10 rad: the constant `MAX_STEP_S` says more); the limits are 15 times the larger."""
     plan = cal.dataclasses.replace(
         PLAN, attitude_noise=0.0, rate_noise=0.0, wheel_speed_max=wheel_speed_max, runs=1
     )
@@ -99,16 +100,18 @@ def test_a_run_in_long_steps_is_the_run_in_the_simulators_steps(wheel_speed_max,
     (t1, y1, u1, speeds1), _ = cal.calibration_run(plan, 0)
     assert calls == [plan.step_s]  # what the run asks for; the reference took 1 ms
     np.testing.assert_allclose(t1, t, rtol=0, atol=1e-12)
-    assert np.abs(y1 - y).max() < 1e-11
-    assert np.abs(u1 - u).max() < 1e-10
+    assert np.abs(y1 - y).max() < 1e-12
+    assert np.abs(u1 - u).max() < 5e-12
     assert np.abs(y).max() > 1e-3  # a run that moves
     if wheel_speed_max is not None:
-        assert np.abs(speeds1 - speeds).max() < 1e-9
+        assert np.abs(speeds1 - speeds).max() < 7e-11
 
 
-def test_the_first_run_is_traced_alone(monkeypatch):
-    """The runs after the first start once it has finished: two threads that call a new
-    program at once would each trace it."""
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_first_run_is_traced_alone(workers, monkeypatch):
+    """The runs after the first start once it has finished (two threads that call a new
+    program at once would each trace it), and then in parallel; with one worker they still
+    all run, in order."""
     import threading
     import time
 
@@ -117,16 +120,36 @@ def test_the_first_run_is_traced_alone(monkeypatch):
     def timed(plan, i):
         with lock:
             events.append(("start", i))
-        time.sleep(0.05)
+        time.sleep(0.2)
         with lock:
             events.append(("end", i))
         return ("record", i), {}
 
     monkeypatch.setattr(cal, "calibration_run", timed)
     plan = cal.dataclasses.replace(PLAN, runs=4)
-    with ThreadPoolExecutor(2) as pool:
+    with ThreadPoolExecutor(workers) as pool:
         futures = cal.start_calibration_runs(plan, "md", None, None, pool)
         results = [f.result() for f in futures]
     assert [r[0] for r in results] == [("record", i) for i in range(4)]
     assert events[:2] == [("start", 0), ("end", 0)]
     assert sorted(i for kind, i in events if kind == "start") == [0, 1, 2, 3]
+    if workers == 2:  # runs 1 and 2 overlap: the wait is for the first run only
+        assert [kind for kind, _ in events[2:4]] == ["start", "start"]
+
+
+def test_a_first_run_that_fails_fails_every_run(monkeypatch):
+    """The runs waiting for the first one raise its error, not hang or pass it over."""
+
+    def failing(plan, i):
+        if i == 0:
+            raise RuntimeError("the plant diverged")
+        return ("record", i), {}
+
+    monkeypatch.setattr(cal, "calibration_run", failing)
+    with ThreadPoolExecutor(2) as pool:
+        futures = cal.start_calibration_runs(
+            cal.dataclasses.replace(PLAN, runs=3), "md", None, None, pool
+        )
+        for future in futures:
+            with pytest.raises(RuntimeError, match="the plant diverged"):
+                future.result(timeout=30)
