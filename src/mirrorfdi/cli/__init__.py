@@ -12,7 +12,7 @@ from .._core.compilation import compilation_cache_dir as compilation_cache_dir
 #: diagnose` spent 0.4 s in 645 collections, 0.1 s in 8 with these. Chosen on CPython 3.11;
 #: the peak memory of the longer in-process commands did not grow with them (`reproduce`
 #: in one process, 12 s runs: 1.38 and 1.40 GB against 1.46 and 1.37 GB with the defaults;
-#: `train --quick`: 0.87 to 0.88 GB either way).
+#: `train --quick`, the compilation cache filled: 0.87 to 0.88 GB either way).
 GC_THRESHOLDS = (50_000, 20, 100)
 
 
