@@ -9,25 +9,38 @@ profiler, grouped by kind (loops, matrix products, LAPACK calls, the other fused
 and listed by total time. A loop's time includes its body's thunks; those are not counted
 again in the other kinds (unless the runtime ran them on the other core, where they are
 seen outside the loop's span). The profiler adds a fixed cost to every thunk it times, so the
-shares, not the absolute times, are what this measures. The programs are compiled as XLA
-does by default, kernel by kernel (what a batch still runs); with the command line's setting,
-`mirrorfdi.enable_single_kernel_loops`, a single run's chain is one kernel with nothing
-inside to profile.
+shares, not the absolute times, are what this measures.
 
-Run: .venv/bin/python benchmarks/thunk_profile.py   (about 2 minutes on 2 cores)
+Without options the programs are compiled as XLA does by default, kernel by kernel. With
+``--whole-loops`` they are compiled as the command line compiles them
+(`mirrorfdi.enable_single_kernel_loops`): a single run's chain is then one kernel with
+nothing inside to profile (its wall and CPU time are still reported), while a batch, whose
+loop holds library kernels, stays kernel by kernel, with loops free of them inside (the
+elastic net's Newton iterations) compiled as one kernel each. That mode also profiles the
+EKF and batches of 256, the size of the benchmark's largest batch.
+
+Run: .venv/bin/python benchmarks/thunk_profile.py [--whole-loops]   (about 2 minutes on 2
+cores; 3 with the option)
 """
 
 import collections
 import gzip
 import json
 import re
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import jax
 
+import mirrorfdi
+
+WHOLE_LOOPS = "--whole-loops" in sys.argv[1:]
+
 jax.config.update("jax_enable_x64", True)
+if WHOLE_LOOPS:
+    mirrorfdi.enable_single_kernel_loops()  # before JAX's backend starts
 
 import jax.numpy as jnp  # noqa: E402
 from rich.console import Console  # noqa: E402
@@ -103,8 +116,16 @@ def profile(name: str, step, carry, runs: int, steps: int, traced_steps: int) ->
         for e in events
         if e.get("ph") == "X" and THUNK_NAME.match(e["name"]) and e.get("dur", 0) > 0
     ]
+    us = 1e6 / (runs * steps)
+    loops = [e for e in thunks if e["name"].startswith("while")]
+    if not loops:  # the chain compiled as one kernel (--whole-loops): no thunks inside
+        console.print(
+            f"[bold]{name}[/]: {wall * us:.2f} us wall, {cpu * us:.2f} us CPU per run and step "
+            f"(CPU / wall {cpu / wall:.2f}); the chain is one kernel, nothing inside to profile"
+        )
+        return {"wall_us": wall * us, "cpu_us": cpu * us, "shares": {}}
     # the chain's own scan is the longest loop: everything else runs inside it
-    chain = max((e for e in thunks if e["name"].startswith("while")), key=lambda e: e["dur"])
+    chain = max(loops, key=lambda e: e["dur"])
     thunks = [e for e in thunks if e is not chain]
     kept = _exclusive_outside_loops(thunks)
     total = sum(e["dur"] for e in kept)
@@ -113,7 +134,6 @@ def profile(name: str, step, carry, runs: int, steps: int, traced_steps: int) ->
         by_kind[_kind(e["name"])] += e["dur"]
         by_name[e["name"]] += e["dur"]
         calls[e["name"]] += 1
-    us = 1e6 / (runs * steps)
     console.print(
         f"[bold]{name}[/]: {wall * us:.2f} us wall, {cpu * us:.2f} us CPU per run and step "
         f"(CPU / wall {cpu / wall:.2f}); {len(kept) / traced_steps:.0f} thunks per step outside "
@@ -163,9 +183,20 @@ def main():
     profile("observer RK4 step, one run", observer_step, state, 1, 5000, 200)
     observers = jax.vmap(observer_step)
     profile("observer RK4 step, batch of 64", observers, batch(state, 64), 64, 200, 20)
+    if WHOLE_LOOPS:
+        profile("observer RK4 step, batch of 256", observers, batch(state, 256), 256, 60, 6)
+        ekf = rep.method_observer(system, "ekf")
+
+        def ekf_step(s):
+            return ekf.step(system, s, t, y, u, 1e-3)
+
+        ekf_state = ekf.init(system, 0.0)
+        profile("EKF step, one run", ekf_step, ekf_state, 1, 2000, 200)
+        profile("EKF step, batch of 256", jax.vmap(ekf_step), batch(ekf_state, 256), 256, 40, 5)
     profile("UKF step, one run", ukf_step, ukf_state, 1, 2000, 200)
     profile("UKF step, batch of 64", jax.vmap(ukf_step), batch(ukf_state, 64), 64, 100, 20)
-
+    if WHOLE_LOOPS:
+        profile("UKF step, batch of 256", jax.vmap(ukf_step), batch(ukf_state, 256), 256, 40, 5)
 
 if __name__ == "__main__":
     main()
