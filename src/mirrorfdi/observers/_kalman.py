@@ -23,6 +23,8 @@ from jaxtyping import Array, Float
 from .._core.errors import ShapeError
 from .._core.numerics import float_array
 from ..simulation import RK4, AbstractObserver
+from ._small_linalg import cho_solve, cholesky
+from ._small_linalg import matmul as mm
 
 
 class KalmanState(eqx.Module):
@@ -111,7 +113,11 @@ class _AugmentedFilter(AbstractObserver):
 
 
 class AugmentedEKF(_AugmentedFilter):
-    """Extended Kalman filter on $z = (x, \\eta, f_s)$, Jacobians by forward-mode autodiff."""
+    """Extended Kalman filter on $z = (x, \\eta, f_s)$, Jacobians by forward-mode autodiff.
+
+    Its products and Cholesky solves are written out for small matrices (`_small_linalg`),
+    so that a run's loop is compiled whole rather than kernel by kernel around library calls.
+    """
 
     def step(self, system, state: KalmanState, t, y, u, dt) -> KalmanState:
         del t
@@ -119,15 +125,15 @@ class AugmentedEKF(_AugmentedFilter):
         r = jnp.diag(self.R)
         # each Jacobian brings its function's value along (traced once, not twice)
         h, y_hat = jax.jacfwd(_with_value(lambda z_: self._measure(system, z_)), has_aux=True)(z)
-        s = _sym(h @ p @ h.T + r)
-        chol = jsl.cho_factor(s, lower=True)
-        k = jsl.cho_solve(chol, h @ p).T  # P H^T S^-1, as S is symmetric
-        z = z + k @ (y - y_hat)
-        i_kh = jnp.eye(z.shape[0]) - k @ h
-        p = _sym(i_kh @ p @ i_kh.T + k @ r @ k.T)  # Joseph form
+        hp = mm(h, p)
+        s = _sym(mm(hp, h.T) + r)
+        k = cho_solve(cholesky(s), hp).T  # P H^T S^-1, as S is symmetric
+        z = z + mm(k, y - y_hat)
+        i_kh = jnp.eye(z.shape[0]) - mm(k, h)
+        p = _sym(mm(mm(i_kh, p), i_kh.T) + mm(mm(k, r), k.T))  # Joseph form
         transition = _with_value(lambda z_: self._transition(system, z_, u, dt))
         f, z = jax.jacfwd(transition, has_aux=True)(z)
-        p = _sym(f @ p @ f.T + jnp.diag(self.q * dt))
+        p = _sym(mm(mm(f, p), f.T) + jnp.diag(self.q * dt))
         return KalmanState(
             z=z, P=p, n_states=state.n_states, n_actuator_faults=state.n_actuator_faults
         )
