@@ -63,7 +63,8 @@ def enable_single_kernel_loops() -> bool:
     (`LOOP_OPTION`; 1024 by default) is instead compiled into one function that runs every
     iteration without returning to the runtime. This sets it to `LOOP_BYTES` in
     ``XLA_FLAGS``. A loop that holds a library kernel stays kernel by kernel whatever the
-    option: LAPACK's factorisations (the Kalman filters), and the YNNPACK products XLA gives
+    option: LAPACK's factorisations (the UKF's; the EKF writes its small ones out,
+    `mirrorfdi.observers.AugmentedEKF`), and the YNNPACK products XLA gives
     a batch of the observer (already of 2 runs: its layers become matrix products).
 
     Measured on Scenario B's closed loop with the learned MD observer (docs/benchmarks.md):
