@@ -15,6 +15,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -68,8 +69,27 @@ def machine() -> dict:
         "jax_backend": jax.default_backend(),
         "jax_devices": [str(d) for d in jax.devices()],
         "mirrorfdi": mirrorfdi.__version__,
+        "commit": source_commit(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
+
+
+def source_commit() -> str | None:
+    """The git commit of the code measured, with ``-dirty`` when it has uncommitted changes;
+    None outside a git checkout (an installed package)."""
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args):
+        try:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True)
+        except OSError:  # no git on this machine
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    if commit is None:
+        return None
+    return commit + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def bench_simulate(repeats: int, quick: bool) -> dict:
