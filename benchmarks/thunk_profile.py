@@ -198,5 +198,6 @@ def main():
     if WHOLE_LOOPS:
         profile("UKF step, batch of 256", jax.vmap(ukf_step), batch(ukf_state, 256), 256, 40, 5)
 
+
 if __name__ == "__main__":
     main()
