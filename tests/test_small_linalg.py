@@ -4,6 +4,7 @@ kernel (no YNNPACK fusion, no LAPACK call), so XLA compiles it whole."""
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 import numpy as np
 import pytest
 
@@ -80,6 +81,23 @@ def test_under_vmap_each_is_the_library_batched(axes):
         b_r = b[r] if axes[1] == 0 else b[0]
         np.testing.assert_allclose(solve(s_in, b_in)[r], np.linalg.inv(s_r) @ b_r, atol=1e-13)
         np.testing.assert_allclose(product(s_in, b_in)[r], s_r @ b_r, rtol=1e-14)
+
+
+def test_derivatives_are_the_librarys_in_both_modes():
+    # jax.grad needs a reverse mode, which a custom batching rule alone does not have: the
+    # derivatives are the library's, so both modes agree with the library version's
+    rng = np.random.default_rng(3)
+    a, b, s = rng.standard_normal((4, 6)), rng.standard_normal(6), _spd(rng, 6)
+
+    def ours(a_, s_):
+        return jnp.sum(sl.matmul(a_, sl.cho_solve(sl.cholesky(s_), b)) ** 2)
+
+    def library(a_, s_):  # the same factorisation (its derivative reads S as LAPACK does)
+        return jnp.sum((a_ @ jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(s_), True), b)) ** 2)
+
+    for mode in (jax.grad, jax.jacfwd):
+        for got, want in zip(mode(ours, (0, 1))(a, s), mode(library, (0, 1))(a, s)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
 
 
 def test_an_ekf_run_of_the_case_study_is_one_loop_without_library_kernels():

@@ -29,18 +29,25 @@ UNROLL_MAX = 16
 
 def _library_when_batched(library):
     """Decorator: the written-out function, except under `vmap`, where ``library`` (the same
-    mathematics) is batched instead."""
+    mathematics) is batched instead, and for derivatives, which are the library's (so that
+    `jax.grad` works through them: a custom batching rule alone has no reverse mode)."""
 
     def decorate(written_out):
-        fn = custom_vmap(written_out)
+        batched_by_library = custom_vmap(written_out)
 
-        @fn.def_vmap
+        @batched_by_library.def_vmap
         def _batched(axis_size, in_batched, *args):
             del axis_size
             if not any(in_batched):
                 return library(*args), False
             axes = tuple(0 if batched else None for batched in in_batched)
             return jax.vmap(library, in_axes=axes)(*args), True
+
+        fn = jax.custom_jvp(lambda *args: batched_by_library(*args))
+
+        @fn.defjvp
+        def _derivative(primals, tangents):
+            return batched_by_library(*primals), jax.jvp(library, primals, tangents)[1]
 
         return fn
 
