@@ -12,7 +12,8 @@ study (13 augmented states, 6 outputs) is about twice as fast.
 Under `vmap` each function is the library's, batched as `vmap` batches it (a custom batching
 rule): across runs the products are wide and the library kernels pay, and a batch's loop
 written out would be compiled whole onto one core (a batch of the EKF lost a fifth to a
-third of its speed that way). Above `UNROLL_MAX` the library kernels are used too: the
+third of its speed that way). Their derivatives are the library's too, for `jax.grad` and
+`jax.jacfwd` through the filter. Above `UNROLL_MAX` the library kernels are used: the
 written-out forms grow the program with the size (the solves with its square). Results are
 the library's to rounding (tests/test_small_linalg.py).
 """
