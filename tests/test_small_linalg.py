@@ -8,6 +8,7 @@ import jax.scipy.linalg
 import numpy as np
 import pytest
 
+from mirrorfdi import ShapeError
 from mirrorfdi.observers import _small_linalg as sl
 
 EPS = np.finfo(np.float64).eps
@@ -34,7 +35,7 @@ def test_matmul_is_the_product(k, vector):
 
 
 def test_matmul_names_the_shapes_that_do_not_fit():
-    with pytest.raises(ValueError, match=r"\(3, 4\) and \(5, 2\)"):
+    with pytest.raises(ShapeError, match=r"\(3, 4\) and \(5, 2\)"):
         sl.matmul(jnp.ones((3, 4)), jnp.ones((5, 2)))
 
 

@@ -64,8 +64,8 @@ def enable_single_kernel_loops() -> bool:
     iteration without returning to the runtime. This sets it to `LOOP_BYTES` in
     ``XLA_FLAGS``. A loop that holds a library kernel stays kernel by kernel whatever the
     option: LAPACK's factorisations (the UKF's; the EKF writes its small ones out,
-    `mirrorfdi.observers.AugmentedEKF`), and the YNNPACK products XLA gives
-    a batch of the observer (already of 2 runs: its layers become matrix products).
+    `mirrorfdi.observers.AugmentedEKF`), and the YNNPACK products XLA gives a batch of the
+    observer (already of 2 runs: its layers become matrix products).
 
     Measured on Scenario B's closed loop with the learned MD observer (docs/benchmarks.md):
     one run 2.4 to 4.3 times as fast, its batches unchanged, the first compilation of that

@@ -24,6 +24,8 @@ import jax.scipy.linalg as jsl
 from jax.custom_batching import custom_vmap
 from jaxtyping import Array, Float
 
+from .._core.errors import ShapeError
+
 #: The largest inner dimension or matrix size written out; above it, YNNPACK and LAPACK.
 UNROLL_MAX = 16
 
@@ -60,7 +62,7 @@ def matmul(a: Float[Array, "m k"], b: Float[Array, "k ..."]) -> Float[Array, "m 
     inner dimension $k$ when $k \le$ `UNROLL_MAX`."""
     k = a.shape[-1]
     if k != b.shape[0]:
-        raise ValueError(f"matmul: inner dimensions differ, {a.shape} and {b.shape}.")
+        raise ShapeError(f"matmul: inner dimensions differ, {a.shape} and {b.shape}.")
     return jnp.matmul(a, b) if k > UNROLL_MAX else _matmul(a, b)
 
 
