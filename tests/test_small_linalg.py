@@ -121,5 +121,6 @@ def test_an_ekf_run_of_the_case_study_is_one_loop_without_library_kernels():
     program = jax.jit(run).lower(1.0).compile().as_text()
     assert "__ynn_fusion" not in program
     assert "custom-call(" not in program
+    assert 'xla_cpu_small_call="true"' in program  # the loop, compiled as one function
     batch = jax.jit(jax.vmap(run)).lower(jnp.ones(2)).compile().as_text()
     assert "custom-call(" in batch  # LAPACK's batched Cholesky and solves
