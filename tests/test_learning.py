@@ -61,8 +61,9 @@ def test_dataset_is_seeded_and_reused(tiny):
     again = load_or_generate(path, SYSTEM, None, None, TINY)  # reused: nothing simulated
     assert path.stat().st_mtime_ns == stamp
     np.testing.assert_array_equal(again.splits["test"]["fs"], data.splits["test"]["fs"])
-    # regenerated from the seed: bit for bit
-    fresh = generate_dataset(SYSTEM, sc.AttitudePD(SYSTEM), sc.initial_state(SYSTEM), TINY, chunk=8)
+    # regenerated from the seed, in chunks of 7 runs instead of 8 (other chunks on other
+    # threads): bit for bit
+    fresh = generate_dataset(SYSTEM, sc.AttitudePD(SYSTEM), sc.initial_state(SYSTEM), TINY, chunk=7)
     for split in ("train", "validation", "test"):
         for k, v in data.splits[split].items():
             np.testing.assert_array_equal(fresh.splits[split][k], v)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._core.cores import usable_cores
 from ._settings import DecisionSettings
 
 
@@ -39,12 +40,7 @@ def observation_threads() -> int:
     records observed in threads of one process share no Python time: on the 2-core machine
     of docs/benchmarks.md two threads observed four 60 s, 100 Hz records 2.5x as fast as
     one."""
-    import os
-
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+    return usable_cores()
 
 
 def fault_free_peaks(

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._core.errors import ConfigurationError
-from ..simulation import AbstractController, Noise, simulate
+from ..simulation import AbstractController, Noise, parallel_vmap, simulate
 from ..systems import AbstractControlAffineSystem, ScenarioDistribution, sample_scenarios
 
 SPLITS = ("train", "validation", "test")
@@ -93,12 +93,19 @@ def generate_dataset(
     chunk: int = 32,
     progress=None,
 ) -> Dataset:
-    """Simulate the spec's scenarios in batches of ``chunk`` (``progress(done, total)`` is
-    called after each). ``setup(key) -> (controller, x0)``, if given, draws each run's own
-    controller (e.g. its reference) and initial state, so that the state is not a clock of
-    the scenario's time. Raises `ConfigurationError` for noise or perturbation sizes that do
-    not match the system, and `DivergenceError` if a run diverged."""
+    """Simulate the spec's scenarios in batches of ``chunk``, one batch per core at a time
+    (`mirrorfdi.simulation.parallel_vmap`; ``progress(done, total)`` is called after each).
+    ``setup(key) -> (controller, x0)``, if given, draws each run's own controller (e.g. its
+    reference) and initial state, so that the state is not a clock of the scenario's time.
+    Raises `ConfigurationError` for a split without runs or noise or perturbation sizes that
+    do not match the system, and `DivergenceError` if a run diverged (runs numbered over the
+    splits in order: train, validation, test)."""
     n, p = system.n_states, system.n_outputs
+    for split, count in zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)):
+        if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
+            raise ConfigurationError(
+                f"n_{split} must be a whole number of runs >= 1, got {count!r}."
+            )
     for name, value, size in (
         ("measurement_noise", spec.measurement_noise, p),
         ("state_perturbation", spec.state_perturbation, n),
@@ -115,66 +122,52 @@ def generate_dataset(
     noise = Noise(measurement_std=jnp.asarray(noise_std), process_std=jnp.zeros(n))
     x0 = None if x0 is None else jnp.asarray(x0, dtype=float)
 
-    @jax.jit
-    def batch(scenarios, keys):
-        def one(scenario, key):
-            k_sim, k_perturb, k_setup = jax.random.split(key, 3)
-            run_controller, run_x0 = (controller, x0) if setup is None else setup(k_setup)
-            traj = simulate(
-                system,
-                run_controller,
-                scenario,
-                run_x0,
-                dt=spec.dt,
-                n_steps=n_steps,
-                noise=noise,
-                key=k_sim,
-                save_every=spec.sample_every,
-            )
-            x_in = traj.x + perturb[None, :] * jax.random.normal(
-                k_perturb, traj.x.shape, traj.x.dtype
-            )
-            return traj, x_in
+    def one(scenario, key):
+        k_sim, k_perturb, k_setup = jax.random.split(key, 3)
+        run_controller, run_x0 = (controller, x0) if setup is None else setup(k_setup)
+        traj = simulate(
+            system,
+            run_controller,
+            scenario,
+            run_x0,
+            dt=spec.dt,
+            n_steps=n_steps,
+            noise=noise,
+            key=k_sim,
+            save_every=spec.sample_every,
+        )
+        x_in = traj.x + perturb[None, :] * jax.random.normal(k_perturb, traj.x.shape, traj.x.dtype)
+        return traj, x_in
 
-        return jax.vmap(one)(scenarios, keys)
-
-    total = spec.n_train + spec.n_validation + spec.n_test
     counts = dict(zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)))
-    splits, done, t = {}, 0, None
+    drawn = []
     for split, seed in _split_seeds(spec.seed).items():
-        count = counts[split]
         scenarios = sample_scenarios(
             seed,
-            count,
+            counts[split],
             system.n_actuator_faults,
             system.n_sensor_faults,
             spec.horizon,
             spec.distribution,
         )
-        keys = jax.random.split(jax.random.key(seed + 7), count)
-        parts = []
-        for start in range(0, count, chunk):
-            stop = min(start + chunk, count)
-            # pad the last chunk to the same size, so the batch compiles once
-            index = np.minimum(np.arange(start, start + chunk), count - 1)
-            chosen = jax.tree.map(lambda a, index=index: a[index], scenarios)
-            traj, x_in = batch(chosen, keys[index])
-            traj.raise_if_diverged()
-            keep = stop - start
-            parts.append(
-                {
-                    "x": np.asarray(traj.x[:keep]),
-                    "x_in": np.asarray(x_in[:keep]),
-                    "u": np.asarray(traj.u_cmd[:keep]),
-                    "fa": np.asarray(traj.fa[:keep]),
-                    "fs": np.asarray(traj.fs[:keep]),
-                }
-            )
-            t = np.asarray(traj.t[0])
-            done += keep
-            if progress is not None:
-                progress(done, total)
-        splits[split] = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+        drawn.append((scenarios, jax.random.split(jax.random.key(seed + 7), counts[split])))
+    # every split's runs in one batch, in chunks of one size (one compiled program), one
+    # chunk per core at a time
+    scenarios, keys = jax.tree.map(lambda *a: jnp.concatenate(a), *drawn)
+    traj, x_in = parallel_vmap(one, chunk=chunk, progress=progress)(scenarios, keys)
+    traj.raise_if_diverged()
+    splits, start = {}, 0
+    for split in SPLITS:
+        rows = slice(start, start + counts[split])
+        splits[split] = {
+            "x": np.asarray(traj.x[rows]),
+            "x_in": np.asarray(x_in[rows]),
+            "u": np.asarray(traj.u_cmd[rows]),
+            "fa": np.asarray(traj.fa[rows]),
+            "fs": np.asarray(traj.fs[rows]),
+        }
+        start = rows.stop
+    t = np.asarray(traj.t[0])
     return Dataset(spec=spec, t=t, splits=splits)
 
 

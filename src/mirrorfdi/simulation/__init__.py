@@ -7,6 +7,7 @@ from ._interfaces import AbstractController as AbstractController
 from ._interfaces import AbstractObserver as AbstractObserver
 from ._interfaces import Noise as Noise
 from ._replay import ReplayController as ReplayController
+from ._parallel import parallel_vmap as parallel_vmap
 from ._simulate import simulate as simulate
 from ._trajectory import TRAJECTORY_ARRAYS as TRAJECTORY_ARRAYS
 from ._trajectory import Trajectory as Trajectory
