@@ -1,8 +1,9 @@
 """Benchmark sections ``observer`` (the learned MD observer), ``ekf`` and ``ukf``: the
 co-simulated Scenario-B closed loop with each estimator, one run, runs side by side in
 `PARALLEL` threads (one compiled single run each at a time, as the campaign's workers and
-the diagnosis's calibration run them) and batches of 64 and 256, the achieved FLOP rate,
-and the float64 matrix-multiply peak as the roofline.
+the diagnosis's calibration run them), batches of 64 and 256 (one `vmap`), the batch of
+256 in `PARALLEL` chunks on threads (`parallel_vmap`), the achieved FLOP rate, and the
+float64 matrix-multiply peak as the roofline.
 
 FLOPs per closed-loop sample come from XLA's cost analysis of loop-free pieces: the plant's
 RK4 step with the controller and one estimator step, with the observer's sub-steps counted
@@ -22,7 +23,7 @@ from rich.console import Console
 
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
-from mirrorfdi.simulation import RK4, simulate
+from mirrorfdi.simulation import RK4, parallel_vmap, simulate
 
 console = Console()
 DT = 1e-3
@@ -159,6 +160,11 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
         fn = eqx.filter_jit(eqx.filter_vmap(lambda a, h=horizon: run(a, h)))
         jax.block_until_ready(fn(amps))
         batch[size] = best_of(lambda fn=fn, amps=amps: fn(amps), max(1, repeats - 1))
+    console.print(f"{name}: batch of 256 in {PARALLEL} chunks on threads ...")
+    amps = jnp.linspace(0.5, 1.5, 256) * 0.035
+    on_cores = parallel_vmap(lambda a: run(a, b256_h), workers=PARALLEL)
+    jax.block_until_ready(on_cores(amps))
+    cores = best_of(lambda: on_cores(amps), max(1, repeats - 1))
     flops = flops_per_sample(system, controller, estimator, 256)
     out = {
         "scenario": "B",
@@ -171,10 +177,12 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
         "single_sim_s_per_s": single_h / single,
         "batch64_sim_s_per_s_per_run": 64 * b64_h / batch[64],
         "batch256_sim_s_per_s_per_run": 256 * b256_h / batch[256],
+        "batch256_cores_sim_s_per_s_per_run": 256 * b256_h / cores,
         "parallel_workers": PARALLEL,
         "parallel_sim_s_per_s_per_run": len(runs) * parallel_h / parallel,
         **flops,
         "gflops_batch256": flops["flops_per_sample"] * 256 * round(b256_h / DT) / batch[256] / 1e9,
+        "gflops_batch256_cores": flops["flops_per_sample"] * 256 * round(b256_h / DT) / cores / 1e9,
         "gflops_single": flops["flops_per_sample"] * round(single_h / DT) / single / 1e9,
         "compile_s": first - single,
     }
@@ -192,8 +200,12 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
     out["ratio_batch256_vs_single"] = (
         out["batch256_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
     )
+    out["ratio_batch256_cores_vs_single"] = (
+        out["batch256_cores_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
+    )
     out["notes"] = (
-        f"horizons: single {single_h} s, batch64 {b64_h} s, batch256 {b256_h} s, parallel "
+        f"horizons: single {single_h} s, batch64 {b64_h} s, batch256 {b256_h} s (also as "
+        f"{PARALLEL} chunks of {256 // PARALLEL} in threads, parallel_vmap), parallel "
         f"{len(runs)} runs of {parallel_h} s in {PARALLEL} threads"
         + (f", numpy {numpy_h} s" if numpy_reference is not None else "")
         + f"; record every {save_every}th sample; best of {repeats} (batches "

@@ -40,10 +40,10 @@ import numpy_spacecraft  # noqa: E402
 from campaign_executors import bench_campaign  # noqa: E402
 from compilation import bench_compile  # noqa: E402
 from diagnose_wall import bench_diagnose  # noqa: E402
-from estimators import best_of, scenario_b  # noqa: E402
+from estimators import PARALLEL, best_of, scenario_b  # noqa: E402
 
 from mirrorfdi.casestudies import spacecraft as sc  # noqa: E402
-from mirrorfdi.simulation import simulate  # noqa: E402
+from mirrorfdi.simulation import parallel_vmap, simulate  # noqa: E402
 
 console = Console()
 
@@ -130,6 +130,10 @@ def bench_simulate(repeats: int, quick: bool) -> dict:
         fn = eqx.filter_jit(eqx.filter_vmap(lambda a: run(a, batch_horizon, save_every)))
         jax.block_until_ready(fn(amps))
         batch[size] = best_of(lambda: fn(amps), repeats)
+    console.print("JAX batch of 256 in chunks on threads ...")
+    on_cores = parallel_vmap(lambda a: run(a, batch_horizon, save_every), workers=PARALLEL)
+    jax.block_until_ready(on_cores(amps))
+    cores_s = best_of(lambda: on_cores(amps), repeats)
 
     out = {
         "scenario": "B",
@@ -139,18 +143,24 @@ def bench_simulate(repeats: int, quick: bool) -> dict:
         "single_every_sample_sim_s_per_s": single_horizon / single_full_s,
         "batch64_sim_s_per_s_per_run": 64 * batch_horizon / batch[64],
         "batch256_sim_s_per_s_per_run": 256 * batch_horizon / batch[256],
+        "batch256_cores_sim_s_per_s_per_run": 256 * batch_horizon / cores_s,
+        "parallel_workers": PARALLEL,
         "compile_s": compile_s,
         "notes": (
             f"single and batch runs record every {save_every}th sample "
             "(single_every_sample_* records all of them, as `mirrorfdi simulate` does); "
             f"horizons: numpy {numpy_horizon} s, single {single_horizon} s, batch "
-            f"{batch_horizon} s; best of {repeats}"
+            f"{batch_horizon} s (the batch of 256 also as {PARALLEL} chunks in threads, "
+            f"parallel_vmap); best of {repeats}"
         ),
     }
     out["ratio_single_vs_numpy"] = out["single_sim_s_per_s"] / out["numpy_sim_s_per_s"]
     out["ratio_batch64_vs_single"] = out["batch64_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
     out["ratio_batch256_vs_single"] = (
         out["batch256_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
+    )
+    out["ratio_batch256_cores_vs_single"] = (
+        out["batch256_cores_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
     )
     return out
 
