@@ -15,6 +15,7 @@ from ._core.precision import enable_x64 as enable_x64
 from ._core.precision import x64_enabled as x64_enabled
 from .simulation import Noise as Noise
 from .simulation import Trajectory as Trajectory
+from .simulation import parallel_vmap as parallel_vmap
 from .simulation import simulate as simulate
 from .systems import AbstractControlAffineSystem as AbstractControlAffineSystem
 from .systems import FaultScenario as FaultScenario
