@@ -104,6 +104,8 @@ def test_errors_name_what_came():
         runs(jnp.zeros(3), jnp.asarray(1.0))
     with pytest.raises(ShapeError, match="a batch of 0 runs"):
         runs(jnp.zeros(0), jnp.zeros(0))
+    with pytest.raises(TypeError, match="by position .* got keywords y"):
+        runs(jnp.zeros(3), y=jnp.zeros(3))
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="workers must be a positive int or None"):
             parallel_vmap(lambda x: x, workers=bad)

@@ -56,7 +56,12 @@ def parallel_vmap(
     mapped = eqx.filter_jit(eqx.filter_vmap(fn))
     compiled = set()  # chunk signatures compiled already
 
-    def run(*args):
+    def run(*args, **kwargs):
+        if kwargs:
+            raise TypeError(
+                f"parallel_vmap takes the batch's arguments by position (each with the runs "
+                f"on its first axis); got keywords {', '.join(sorted(kwargs))}."
+            )
         n = _batch_size(args)
         threads = workers or usable_cores()
         index = chunk_indices(n, threads if chunk is None else None, chunk)
