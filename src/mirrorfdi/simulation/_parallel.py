@@ -100,7 +100,8 @@ def parallel_vmap(
 
 def chunk_indices(n: int, workers: int | None, chunk: int | None = None) -> list[np.ndarray]:
     """The runs of each chunk of a batch of ``n``: consecutive, all of one size (``chunk``,
-    or the fewest that gives ``workers`` chunks), the last padded with run ``n - 1``."""
+    or the smallest that cuts the batch into at most ``workers`` chunks), the last padded
+    with run ``n - 1``."""
     size = chunk if chunk is not None else -(-n // min(workers, n))
     count = -(-n // size)
     rows = np.minimum(np.arange(count * size), n - 1)
