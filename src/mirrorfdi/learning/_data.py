@@ -101,7 +101,8 @@ def generate_dataset(
     do not match the system, and `DivergenceError` if a run diverged (runs numbered over the
     splits in order: train, validation, test)."""
     n, p = system.n_states, system.n_outputs
-    for split, count in zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)):
+    counts = dict(zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)))
+    for split, count in counts.items():
         if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
             raise ConfigurationError(
                 f"n_{split} must be a whole number of runs >= 1, got {count!r}."
@@ -139,7 +140,6 @@ def generate_dataset(
         x_in = traj.x + perturb[None, :] * jax.random.normal(k_perturb, traj.x.shape, traj.x.dtype)
         return traj, x_in
 
-    counts = dict(zip(SPLITS, (spec.n_train, spec.n_validation, spec.n_test)))
     drawn = []
     for split, seed in _split_seeds(spec.seed).items():
         scenarios = sample_scenarios(

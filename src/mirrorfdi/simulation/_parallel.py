@@ -75,11 +75,12 @@ def parallel_vmap(
         def chosen(rows):
             return jax.tree.map(lambda a: a[rows] if eqx.is_array(a) else a, args)
 
-        def part(rows):
-            return jax.block_until_ready(mapped(*chosen(rows)))
+        first = chosen(index[0])
+
+        def part(i):
+            return jax.block_until_ready(mapped(*(first if i == 0 else chosen(index[i]))))
 
         # compiled here first: threads that call a program not yet compiled each compile it
-        first = chosen(index[0])
         signature = _signature(first)
         if len(index) > 1 and signature not in compiled:
             mapped.lower(*first).compile()
@@ -87,7 +88,7 @@ def parallel_vmap(
                 compiled.add(signature)
         outs = []
         with ThreadPoolExecutor(min(threads, len(index))) as pool:
-            for rows, out in zip(index, pool.map(part, index)):
+            for rows, out in zip(index, pool.map(part, range(len(index)))):
                 outs.append(out)
                 if progress is not None:
                     progress(min(n, int(rows[-1]) + 1), n)
