@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 from mirrorfdi import ShapeError
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.simulation import parallel_vmap, simulate
-from mirrorfdi.simulation._parallel import chunk_indices
+from mirrorfdi.casestudies.spacecraft import _reproduce as rep
+from mirrorfdi.simulation import _parallel
+from mirrorfdi.simulation._parallel import _compile, chunk_indices
 from mirrorfdi.systems import ScenarioDistribution, sample_scenarios
 
 
@@ -149,3 +151,69 @@ def test_closed_loop_batch_equals_one_vmap():
     # each run had faults of its own
     assert np.all(np.abs(got.fa).max(axis=(1, 2)) > 0)
     assert np.all(np.abs(got.fs).max(axis=(1, 2)) > 0)
+
+
+def _products_and_sums(a, x):
+    # per run: a matrix of its own times a vector, written as a sum of products (as the
+    # observer's adapted last layers are), then a shared-weight product
+    return jnp.tanh(jnp.sum(a * x[None, :], axis=1)) @ jnp.ones((12, 5))
+
+
+def _library_kernels(lowered, options) -> int:
+    """YNNPACK kernels of ``lowered`` compiled with ``options`` (None: `BATCH_OPTIONS`)."""
+    return _compile(lowered, options).as_text().count("__ynn")
+
+
+def test_batch_options_give_the_library_only_matrix_products():
+    """`BATCH_OPTIONS` keep the batch's reductions in XLA's own fused kernels (by default
+    XLA hands a batched sum of products to YNNPACK as a kernel of its own), and leave the
+    matrix products to YNNPACK; the results agree to rounding."""
+    rng = np.random.default_rng(2)
+    a, x = jnp.asarray(rng.normal(size=(64, 12, 7))), jnp.asarray(rng.normal(size=(64, 7)))
+    lowered = jax.jit(jax.vmap(_products_and_sums)).lower(a, x)
+    xla_default = _library_kernels(lowered, {})
+    if xla_default == 0:
+        pytest.skip("this jaxlib hands nothing of this batch to YNNPACK")
+    assert _library_kernels(lowered, None) == xla_default - 1  # the product stays
+    expected = jax.vmap(_products_and_sums)(a, x)
+    got = parallel_vmap(_products_and_sums, workers=2)(a, x)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=8 * EPS * float(np.abs(expected).max()))
+
+
+def test_compiler_options_given_are_used_and_unknown_defaults_are_dropped(monkeypatch):
+    args = _batch(4)
+    expected = eqx.filter_vmap(_field)(*args)
+    with pytest.raises(jax.errors.JaxRuntimeError, match="No such compile option"):
+        parallel_vmap(_field, compiler_options={"xla_cpu_no_such_option": "1"})(*args)
+    # a jaxlib without the default option: XLA's own defaults instead of an error
+    monkeypatch.setattr(_parallel, "BATCH_OPTIONS", {"xla_cpu_no_such_option": "1"})
+    got = parallel_vmap(_field, workers=2)(*args)
+    for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(g, e, rtol=0, atol=8 * EPS * float(np.abs(e).max()))
+
+
+def test_learned_observer_batch_equals_one_vmap():
+    """Three runs of Scenario B with the case study's learned MD observer past its 1 s
+    warm-up, measurement noise drawn per run: two chunks of 2 (compiled with
+    `BATCH_OPTIONS`) against one `vmap` of 3 (XLA's defaults). The same arithmetic,
+    fused and vectorised differently, through a contracting observer: the runs agree to
+    rounding (measured 5e-17 of each array's scale; bound 1e-11, as for loops compiled
+    whole in tests/test_loop_kernels.py)."""
+    system = sc.Spacecraft()
+    controller = sc.AttitudePD(system)
+    observer = rep.method_observer(system, "md")
+    noise = sc.measurement_noise(1e-4, 1e-4, system=system)
+    x0 = sc.initial_state(system, controller.reference)
+
+    def run(key):
+        return simulate(system, controller, sc.scenario("B"), x0, dt=1e-3, n_steps=1200,
+                        noise=noise, key=key, observer=observer, save_every=40)
+
+    keys = jax.random.split(jax.random.key(7), 3)
+    expected = jax.vmap(run)(keys)
+    got = parallel_vmap(run, workers=2)(keys)
+    leaves = jax.tree.leaves((expected.x, expected.observer))
+    assert len(leaves) > 3  # the plant's states and the observer's arrays
+    for g, e in zip(jax.tree.leaves((got.x, got.observer)), leaves):
+        e = np.asarray(e)
+        np.testing.assert_allclose(g, e, rtol=0, atol=1e-11 * np.abs(e).max())

@@ -20,6 +20,17 @@ import numpy as np
 from .._core.cores import usable_cores
 from .._core.errors import ShapeError
 
+#: XLA's options for the programs `parallel_vmap` compiles, unless it is given others. XLA's
+#: CPU backend hands a batch's matrix products to the YNNPACK library, and by default
+#: elementwise work and reductions too, each its own kernel; with these, YNNPACK gets the
+#: matrix products alone, one by one, and XLA fuses the work around them into kernels of its
+#: own. Measured on the case study's learned observer, a batch of 256 in 2 chunks: 1.25 to
+#: 1.35 times as fast as with XLA's default; the Kalman filters gained 2 to 7 %
+#: (docs/benchmarks.md). A jaxlib that lacks the option compiles with its own defaults.
+BATCH_OPTIONS: dict[str, str] = {
+    "xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"
+}
+
 
 def parallel_vmap(
     fn: Callable,
@@ -27,6 +38,7 @@ def parallel_vmap(
     workers: int | None = None,
     chunk: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    compiler_options: dict[str, str | bool] | None = None,
 ) -> Callable:
     r"""``fn`` mapped over the leading axis of every array in its arguments, as
     ``eqx.filter_vmap(fn)`` (compiled), with the batch's chunks run in ``workers`` threads.
@@ -45,6 +57,10 @@ def parallel_vmap(
     The result has the runs on its leading axis. ``progress(done, total)`` (runs) is called
     in the calling thread as the chunks complete, in order.
 
+    ``compiler_options`` are XLA's options for the compiled program, as in
+    ``jax.stages.Lowered.compile``: `BATCH_OPTIONS` by default, ``{}`` for XLA's own
+    defaults.
+
     Raises `ShapeError` when the arguments hold no batched array or disagree on the batch
     size, ``ValueError`` for a ``workers`` or ``chunk`` that is not a positive int.
     """
@@ -54,7 +70,16 @@ def parallel_vmap(
         ):
             raise ValueError(f"{name} must be a positive int or None, got {value!r}.")
     mapped = eqx.filter_jit(eqx.filter_vmap(fn))
-    compiled = set()  # chunk signatures compiled already
+    programs = {}  # chunk signature -> compiled program
+
+    def program(first):
+        signature = _signature(first)
+        if signature in programs:
+            return programs[signature]
+        compiled = _compile(mapped.lower(*first), compiler_options)
+        if signature is not None:
+            programs[signature] = compiled
+        return compiled
 
     def run(*args, **kwargs):
         if kwargs:
@@ -66,7 +91,7 @@ def parallel_vmap(
         threads = workers or usable_cores()
         index = chunk_indices(n, threads if chunk is None else None, chunk)
         if len(index) == 1 and index[0].size == n:
-            out = mapped(*args)
+            out = program(args)(*args)
             if progress is not None:
                 jax.block_until_ready(out)
                 progress(n, n)
@@ -76,16 +101,12 @@ def parallel_vmap(
             return jax.tree.map(lambda a: a[rows] if eqx.is_array(a) else a, args)
 
         first = chosen(index[0])
+        # compiled here, before the threads start: each would otherwise compile it
+        compiled = program(first)
 
         def part(i):
-            return jax.block_until_ready(mapped(*(first if i == 0 else chosen(index[i]))))
+            return jax.block_until_ready(compiled(*(first if i == 0 else chosen(index[i]))))
 
-        # compiled here first: threads that call a program not yet compiled each compile it
-        signature = _signature(first)
-        if len(index) > 1 and signature not in compiled:
-            mapped.lower(*first).compile()
-            if signature is not None:
-                compiled.add(signature)
         outs = []
         with ThreadPoolExecutor(min(threads, len(index))) as pool:
             for rows, out in zip(index, pool.map(part, range(len(index)))):
@@ -97,6 +118,19 @@ def parallel_vmap(
         )
 
     return run
+
+
+def _compile(lowered, options):
+    """``lowered`` compiled with XLA's ``options`` (`BATCH_OPTIONS` for None), or with XLA's
+    defaults where this jaxlib does not know the default options."""
+    if options is not None:
+        return lowered.compile(options)
+    try:
+        return lowered.compile(BATCH_OPTIONS)
+    except jax.errors.JaxRuntimeError as error:
+        if "compile option" not in str(error) and "enum value" not in str(error):
+            raise
+        return lowered.compile()
 
 
 def chunk_indices(n: int, workers: int | None, chunk: int | None = None) -> list[np.ndarray]:
