@@ -2,7 +2,8 @@
 co-simulated Scenario-B closed loop with each estimator, one run, runs side by side in
 `PARALLEL` threads (one compiled single run each at a time, as the campaign's workers and
 the diagnosis's calibration run them), batches of 64 and 256 (one `vmap`), the batch of
-256 in `PARALLEL` chunks on threads (`parallel_vmap`), the achieved FLOP rate, and the
+256 in `PARALLEL` chunks on threads (`parallel_vmap`, compiled with its `BATCH_OPTIONS` and
+with XLA's defaults), the achieved FLOP rate, and the
 float64 matrix-multiply peak as the roofline.
 
 FLOPs per closed-loop sample come from XLA's cost analysis of loop-free pieces: the plant's
@@ -165,6 +166,10 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
     on_cores = parallel_vmap(lambda a: run(a, b256_h), workers=PARALLEL)
     jax.block_until_ready(on_cores(amps))
     cores = best_of(lambda: on_cores(amps), max(1, repeats - 1))
+    # the same chunks compiled with XLA's own options, beside parallel_vmap's
+    xla_default = parallel_vmap(lambda a: run(a, b256_h), workers=PARALLEL, compiler_options={})
+    jax.block_until_ready(xla_default(amps))
+    cores_default = best_of(lambda: xla_default(amps), max(1, repeats - 1))
     flops = flops_per_sample(system, controller, estimator, 256)
     out = {
         "scenario": "B",
@@ -178,6 +183,7 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
         "batch64_sim_s_per_s_per_run": 64 * b64_h / batch[64],
         "batch256_sim_s_per_s_per_run": 256 * b256_h / batch[256],
         "batch256_cores_sim_s_per_s_per_run": 256 * b256_h / cores,
+        "batch256_cores_xla_default_sim_s_per_s_per_run": 256 * b256_h / cores_default,
         "parallel_workers": PARALLEL,
         "parallel_sim_s_per_s_per_run": len(runs) * parallel_h / parallel,
         **flops,
@@ -203,9 +209,11 @@ def bench_estimator(name: str, repeats: int, quick: bool, numpy_reference=None) 
     out["ratio_batch256_cores_vs_single"] = (
         out["batch256_cores_sim_s_per_s_per_run"] / out["single_sim_s_per_s"]
     )
+    out["ratio_batch_options_vs_xla_default"] = cores_default / cores
     out["notes"] = (
         f"horizons: single {single_h} s, batch64 {b64_h} s, batch256 {b256_h} s (also as "
-        f"{PARALLEL} chunks of {256 // PARALLEL} in threads, parallel_vmap), parallel "
+        f"{PARALLEL} chunks of {256 // PARALLEL} in threads, parallel_vmap, with its "
+        f"BATCH_OPTIONS and with XLA's defaults), parallel "
         f"{len(runs)} runs of {parallel_h} s in {PARALLEL} threads"
         + (f", numpy {numpy_h} s" if numpy_reference is not None else "")
         + f"; record every {save_every}th sample; best of {repeats} (batches "
