@@ -5,8 +5,9 @@ it on about one core: a loop it compiles whole (the plain closed loop) runs on o
 and one it runs kernel by kernel (an observer's, whose products go to YNNPACK) finds little
 to run side by side, each kernel waiting for the one before. Equal chunks of the batch in
 threads, one per core, each a `vmap` of its own, use them all: JAX releases the interpreter
-lock while a compiled program runs, and every chunk runs the same compiled program.
-docs/benchmarks.md measures it on the case study's estimators.
+lock while a compiled program runs, and every chunk runs the same compiled program, compiled
+with `BATCH_OPTIONS`, which leave YNNPACK the batch's matrix products only.
+docs/benchmarks.md measures both on the case study's estimators.
 """
 
 from collections.abc import Callable
