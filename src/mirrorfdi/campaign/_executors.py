@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
 
 from .._core.compilation import configure_process
+from .._core.cores import usable_cores
 from .._core.errors import ConfigurationError
 
 
@@ -108,12 +109,13 @@ def _in_flight(items, limit: int, submit, finished, stopped):
 
 class RayExecutor:
     """Each task a Ray task. With no ``address`` a local Ray instance is started, sized to
-    ``workers`` CPUs (default: this machine's) and bound to the loopback interface only;
-    with ``address`` (``host:port``, or ``auto``) the driver joins that cluster, whose nodes
-    must have mirrorfdi installed. A task whose worker process dies (killed, out of memory,
-    a node lost) is run again, up to ``max_retries`` times; an exception the task raises is
-    not retried, it is the task's outcome. ``env``: environment variables set in every
-    worker (a local instance's workers inherit the driver's anyway)."""
+    ``workers`` CPUs (default: the cores this process may use, `usable_cores`) and bound to
+    the loopback interface only; with ``address`` (``host:port``, or ``auto``) the driver
+    joins that cluster, whose nodes must have mirrorfdi installed. A task whose worker
+    process dies (killed, out of memory, a node lost) is run again, up to ``max_retries``
+    times; an exception the task raises is not retried, it is the task's outcome. ``env``:
+    environment variables set in every worker (a local instance's workers inherit the
+    driver's anyway)."""
 
     name = "ray"
 
@@ -155,7 +157,7 @@ class RayExecutor:
                     "ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning
                 )
                 if address is None:
-                    ray.init(num_cpus=workers or os.cpu_count(), **options)
+                    ray.init(num_cpus=workers or usable_cores(), **options)
                 else:
                     ray.init(address=address, **options)
         cpus = int(ray.cluster_resources().get("CPU", 1))

@@ -2,12 +2,12 @@
 
 import contextlib
 import enum
-import os
 import sys
 from pathlib import Path
 
 import typer
 
+from .._core.cores import usable_cores
 from .._core.errors import ConfigurationError
 from ._app import (
     SystemName,
@@ -57,7 +57,7 @@ def reproduce(
         raise typer.BadParameter("--draws: an option of the three-tank reproduction.")
     seeds = 3 if seeds is None else seeds
     horizon = 60.0 if horizon is None else horizon
-    jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
+    jobs = min(2, usable_cores()) if jobs is None else jobs
     from ..casestudies import spacecraft
 
     with _steps_bar("reproducing", "runs") as progress:
