@@ -12,9 +12,8 @@ from hypothesis import strategies as st
 
 from mirrorfdi import ShapeError
 from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.simulation import parallel_vmap, simulate
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
-from mirrorfdi.simulation import _parallel
+from mirrorfdi.simulation import _parallel, parallel_vmap, simulate
 from mirrorfdi.simulation._parallel import _compile, chunk_indices
 from mirrorfdi.systems import ScenarioDistribution, sample_scenarios
 
@@ -154,8 +153,9 @@ def test_closed_loop_batch_equals_one_vmap():
 
 
 def _products_and_sums(a, x):
-    # per run: a matrix of its own times a vector, written as a sum of products (as the
-    # observer's adapted last layers are), then a shared-weight product
+    # per run: a matrix of its own times a vector, written as a sum of products (as
+    # mirrorfdi._core.numerics.matvec writes a model's small products), then a product with
+    # a matrix every run shares
     return jnp.tanh(jnp.sum(a * x[None, :], axis=1)) @ jnp.ones((12, 5))
 
 

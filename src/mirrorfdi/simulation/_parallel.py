@@ -22,11 +22,11 @@ from .._core.cores import usable_cores
 from .._core.errors import ShapeError
 
 #: XLA's options for the programs `parallel_vmap` compiles, unless it is given others. XLA's
-#: CPU backend hands a batch's matrix products to the YNNPACK library, and by default
-#: elementwise work and reductions too, each its own kernel; with these, YNNPACK gets the
-#: matrix products alone, one by one, and XLA fuses the work around them into kernels of its
-#: own. Measured on the case study's learned observer, a batch of 256 in 2 chunks: 1.25 to
-#: 1.35 times as fast as with XLA's default; the Kalman filters gained 2 to 7 %
+#: CPU backend hands a batch's matrix products to the YNNPACK library, and by default its
+#: fused sums of products (reductions) too, each a kernel of its own; with these, YNNPACK
+#: gets the matrix products alone, one by one, and the sums stay in XLA's own fused kernels.
+#: Measured on the case study's learned observer, a batch of 256 in 2 chunks: 1.2 to 1.7
+#: times as fast as with XLA's defaults; the EKF 2 to 16 % faster, the UKF within the noise
 #: (docs/benchmarks.md). A jaxlib that lacks the option compiles with its own defaults.
 BATCH_OPTIONS: dict[str, str] = {
     "xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"
