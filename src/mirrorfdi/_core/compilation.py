@@ -98,6 +98,18 @@ def enable_single_kernel_loops() -> bool:
     return True
 
 
+def loops_compiled_whole() -> bool:
+    """Whether this process's ``XLA_FLAGS`` set `LOOP_OPTION` to `LOOP_BYTES` or more, so
+    that XLA compiles every loop without a library kernel in it into one function
+    (`enable_single_kernel_loops`; a lower value the user set is theirs, and may leave a
+    loop kernel by kernel)."""
+    value = backend_options(os.environ.get("XLA_FLAGS", "")).get(LOOP_OPTION, "")
+    try:
+        return int(float(value or 0)) >= LOOP_BYTES
+    except (ValueError, OverflowError):
+        return False
+
+
 def _backend_started() -> bool:
     try:  # not public API: where a JAX release lacks it, assume the backend has not started
         from jax._src.xla_bridge import backends_are_initialized

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._core.batching import looped_when_batched
 from .._core.errors import ConfigurationError, ShapeError
 from .._core.numerics import float_array, traced_once
 from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
@@ -209,39 +210,18 @@ class AdaptiveObserver(AbstractObserver):
 
     def rates(self, system, state: ObserverState, y, u, adapt=1.0) -> ObserverState:
         """The observer's vector field with $y$ and $u$ held; ``adapt`` (0 or 1) gates the
-        last layers' rates."""
+        last layers' rates.
+
+        The two feature networks are evaluated first and the rest of the field apart from
+        them: under `vmap` the networks' layers are matrix products over all runs, and the
+        rest runs one run at a time in a loop compiled whole
+        (`mirrorfdi._core.batching.looped_when_batched`), rather than as a hundred small
+        kernels over the batch. Measured on the case study's batch of 256 (docs/benchmarks.md):
+        1.1 to 1.2 times as fast, the primal law 1.3 to 1.4."""
         phi_a = self.actuator_features(state.x_hat, u)
         phi_s = self.sensor_features(state.x_hat, u)
-        wa, ws = self.weights(state)
-        fa_hat, fs_hat = wa.T @ phi_a, ws.T @ phi_s
-        r = y - system.output(state.x_hat, fs_hat)
-        correction = self.gain @ r
-        x_dot = system.dynamics(state.x_hat, u, fa_hat) + correction
-        z = system.actuator_fault_map(state.x_hat).T @ (self.metric @ correction)
-        law = dual_rate if self.dual else weight_rate
-        wa_dot = law(
-            self.actuator_map,
-            wa,
-            phi_a,
-            z,
-            gamma=self.gamma_a,
-            sigma=self.sigma_a,
-            normalisation=self.normalisation,
-            mask=self.actuator_mask,
-        )
-        ws_dot = law(
-            self.sensor_map,
-            ws,
-            phi_s,
-            system.sensor_fault_matrix().T @ r,
-            gamma=self.gamma_s,
-            sigma=self.sigma_s,
-            normalisation=self.normalisation,
-            mask=self.sensor_mask,
-        )
-        return ObserverState(
-            x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
-        )
+        adapt = jnp.asarray(adapt, dtype=phi_a.dtype)
+        return _rates_given_features(self, system, state, phi_a, phi_s, y, u, adapt)
 
     def fastest_rate(self, system, state: ObserverState, u) -> Float[Array, ""]:
         r"""The sensor law's fastest rate (1/s), the stiffness that sets the step.
@@ -322,6 +302,41 @@ class AdaptiveObserver(AbstractObserver):
         carry = (jnp.zeros_like(first), state, first, jnp.zeros_like(first))
         _, s, _, total = jax.lax.while_loop(short, again, carry)
         return s, total
+
+
+@looped_when_batched
+def _rates_given_features(observer, system, state, phi_a, phi_s, y, u, adapt) -> ObserverState:
+    """`AdaptiveObserver.rates` at the features $\\phi_a$, $\\phi_s$ of ``state``."""
+    wa, ws = observer.weights(state)
+    fa_hat, fs_hat = wa.T @ phi_a, ws.T @ phi_s
+    r = y - system.output(state.x_hat, fs_hat)
+    correction = observer.gain @ r
+    x_dot = system.dynamics(state.x_hat, u, fa_hat) + correction
+    z = system.actuator_fault_map(state.x_hat).T @ (observer.metric @ correction)
+    law = dual_rate if observer.dual else weight_rate
+    wa_dot = law(
+        observer.actuator_map,
+        wa,
+        phi_a,
+        z,
+        gamma=observer.gamma_a,
+        sigma=observer.sigma_a,
+        normalisation=observer.normalisation,
+        mask=observer.actuator_mask,
+    )
+    ws_dot = law(
+        observer.sensor_map,
+        ws,
+        phi_s,
+        system.sensor_fault_matrix().T @ r,
+        gamma=observer.gamma_s,
+        sigma=observer.sigma_s,
+        normalisation=observer.normalisation,
+        mask=observer.sensor_mask,
+    )
+    return ObserverState(
+        x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
+    )
 
 
 def _mask(name, mask):

@@ -1,0 +1,75 @@
+r"""Functions that a batch runs one run at a time, in a loop compiled whole.
+
+`vmap` turns a function of one run into one of the whole batch, operation by operation, and
+the CPU backend runs such a batched program kernel by kernel as soon as one of its loops holds
+a library kernel: the observer's batches hand their network layers to YNNPACK as matrix
+products over all runs, which pays, and every other operation of the vector field becomes
+a small fused kernel over the batch, each paying the runtime's dispatch and a round trip
+through memory. Those operations are cheaper one run at a time, all of them in one
+function: one run compiled whole runs them from registers and cache.
+
+`looped_when_batched(fn)` is ``fn`` itself, except under `vmap`: there the batch runs
+through ``fn`` one run at a time in a `jax.lax.map`, a loop that XLA compiles into one
+function when this process compiles loops whole (`loops_compiled_whole`; the command line's
+setting, `mirrorfdi.enable_single_kernel_loops`). In a process that does not, a loop over
+the runs would be run kernel by kernel, so the batch is `vmap`-ped as usual. Derivatives
+are those of ``fn`` (a custom JVP: a custom batching rule alone has no reverse mode), and
+a batch of derivatives (`jax.jacfwd`) is `vmap`-ped.
+"""
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+from jax.custom_batching import custom_vmap
+
+from .compilation import loops_compiled_whole
+
+
+def looped_when_batched(fn: Callable) -> Callable:
+    """``fn``, batched under `vmap` by a loop over the runs (module docstring).
+
+    ``fn``'s arguments are pytrees; their array leaves are what `vmap` may batch, the other
+    leaves are static. Its results are a pytree of arrays. Each run's result is the one
+    ``fn`` gives it alone, up to rounding (compiled once for the loop's body, the same
+    arithmetic may be generated differently than in the vectorised batch)."""
+
+    def wrapped(*args):
+        dynamic, static = eqx.partition(args, eqx.is_array)
+        leaves, treedef = jax.tree.flatten(dynamic)
+
+        def flat(*leaves):
+            return fn(*eqx.combine(jax.tree.unflatten(treedef, list(leaves)), static))
+
+        batched_by_loop = custom_vmap(flat)
+
+        @batched_by_loop.def_vmap
+        def _batched(axis_size, in_batched, *leaves):
+            del axis_size
+            if not any(in_batched):
+                out = flat(*leaves)
+                return out, jax.tree.map(lambda _: False, out)
+            if not loops_compiled_whole():
+                axes = tuple(0 if b else None for b in in_batched)
+                out = jax.vmap(flat, in_axes=axes)(*leaves)
+                return out, jax.tree.map(lambda _: True, out)
+            where = [i for i, b in enumerate(in_batched) if b]
+
+            def one_run(run_leaves):
+                full = list(leaves)
+                for i, leaf in zip(where, run_leaves, strict=True):
+                    full[i] = leaf
+                return flat(*full)
+
+            out = jax.lax.map(one_run, [leaves[i] for i in where])
+            return out, jax.tree.map(lambda _: True, out)
+
+        with_derivative = jax.custom_jvp(lambda *leaves: batched_by_loop(*leaves))
+
+        @with_derivative.defjvp
+        def _derivative(primals, tangents):
+            return batched_by_loop(*primals), jax.jvp(flat, primals, tangents)[1]
+
+        return with_derivative(*leaves)
+
+    return wrapped
