@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from rich.console import Console
 
+from mirrorfdi._core.batching import vectorised_batches
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.simulation import RK4, parallel_vmap, simulate
@@ -95,8 +96,11 @@ def flops_per_sample(system, controller, estimator, batch: int) -> dict:
         h = DT / substeps
         return RK4().step(lambda _t, s_: estimator.rates(system, s_, y, u), t, s, h)
 
-    plant_flops = _flops(jax.vmap(plant), xs)
-    estimator_flops = substeps * _flops(jax.vmap(estimate), states)
+    # the batch as `vmap` vectorises it: XLA counts a loop's body once, so the observer's
+    # field looped over the runs (`looped_when_batched`) would count as one run's
+    with vectorised_batches():
+        plant_flops = _flops(jax.vmap(plant), xs)
+        estimator_flops = substeps * _flops(jax.vmap(estimate), states)
     return {
         "plant_flops_per_sample": plant_flops / batch,
         "estimator_flops_per_sample": estimator_flops / batch,

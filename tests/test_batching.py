@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mirrorfdi._core import compilation
-from mirrorfdi._core.batching import looped_when_batched
+from mirrorfdi._core.batching import looped_when_batched, vectorised_batches
 from mirrorfdi.casestudies import spacecraft as sc
 from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.simulation import simulate
@@ -91,6 +91,9 @@ def test_a_batch_is_one_loop_over_its_runs_only_where_loops_are_compiled_whole(
     assert "while" not in jax.jit(jax.vmap(_plain, in_axes=(None, 0, 0))).lower(
         p, xs, scales
     ).as_text()
+    with vectorised_batches():  # as for a FLOP count
+        again = jax.jit(jax.vmap(looped_when_batched(_plain), in_axes=(None, 0, 0)))
+        assert "while" not in again.lower(p, xs, scales).as_text()
 
 
 def test_derivatives_are_the_functions_own():

@@ -26,8 +26,10 @@ from .._core.errors import ShapeError
 #: fused sums of products (reductions) too, each a kernel of its own; with these, YNNPACK
 #: gets the matrix products alone, one by one, and the sums stay in XLA's own fused kernels.
 #: Measured on the case study's learned observer, a batch of 256 in 2 chunks: 1.2 to 1.7
-#: times as fast as with XLA's defaults; the EKF 2 to 16 % faster, the UKF within the noise
-#: (docs/benchmarks.md). A jaxlib that lacks the option compiles with its own defaults.
+#: times as fast as with XLA's defaults, until its field apart from the networks ran one run
+#: at a time (`mirrorfdi._core.batching`), since when the two are within 1 %; the EKF 2 to
+#: 16 % faster, the UKF within the noise (docs/benchmarks.md). A jaxlib that lacks the
+#: option compiles with its own defaults.
 BATCH_OPTIONS: dict[str, str] = {
     "xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"
 }
