@@ -280,3 +280,37 @@ def test_the_elastic_nets_newton_converges_everywhere_before_its_bound():
         assert int(steps.max()) < NEWTON_STEPS, scale
         assert float(error.max()) < 1e-13, scale  # rounding of |theta| times a few steps
         assert bool(jnp.all(rho >= 0.0))
+
+
+@settings(deadline=None, max_examples=60)
+@given(w=columns, zero=st.sampled_from([None, 0, 1]), **dual_params)
+def test_the_dual_leak_is_the_curvature_times_the_weights_and_finite_at_eps_zero(
+    w, zero, alpha, beta, eps, xi
+):
+    """K(W) W, the leak of the dual law: the Hessian (autodiff, dense) times W wherever the
+    Hessian is finite; with eps = 0 a zero column (unbounded curvature) gets the limit 0, and
+    every other column (beta xi_j) w_j, as (alpha/s - alpha |w|^2/s^3) w cancels exactly.
+    The inverse Hessian of such a column is 0, the others' the dense inverse's."""
+    if zero is not None:
+        w = w.copy()
+        w[:, zero] = 0.0
+    mm = ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 2 * xi])
+    got = np.asarray(mm.curvature_times_weights(jnp.asarray(w)))
+    inverse = np.asarray(mm.inverse_hessian_vector_product(jnp.asarray(w), jnp.ones((5, 2))))
+    assert np.isfinite(got).all() and np.isfinite(inverse).all()
+    for j in range(2):
+        norm = np.linalg.norm(w[:, j])
+        if eps == 0 and norm == 0:
+            assert np.all(got[:, j] == 0.0) and np.all(inverse[:, j] == 0.0)
+            continue
+        if eps == 0 and norm < 1e-6:
+            continue  # the dense Hessian's alpha / s^3 overflows its cancellation here
+        k = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))
+        expected = k @ w[:, j]
+        scale = (beta * xi * (1 + j) + alpha / np.sqrt(norm**2 + eps)) * max(norm, 1e-300)
+        np.testing.assert_allclose(got[:, j], expected, rtol=0, atol=1e-10 * scale)
+        if eps == 0:
+            np.testing.assert_allclose(got[:, j], beta * xi * (1 + j) * w[:, j], rtol=1e-13)
+        np.testing.assert_allclose(
+            inverse[:, j], np.linalg.solve(k, np.ones(5)), rtol=1e-8, atol=1e-12
+        )

@@ -367,3 +367,23 @@ def test_the_dual_form_follows_the_converged_flow_without_sub_steps():
     # the same weights as the converged primal run's, to the integration error
     primal_wa = np.asarray(runs["reference"][1].state.wa)
     np.testing.assert_allclose(wa, primal_wa, rtol=0, atol=1e-3 * np.abs(primal_wa).max())
+
+
+def test_eps_zero_needs_the_dual_form_and_there_holds_idle_channels_exactly_at_zero():
+    """The elastic net with eps = 0 (the group soft-threshold): the primal law is refused
+    with the reason, and the case study's dual observer, with its sensor leak, runs Scenario
+    B with noise through its first 3 s (warm-up included; the first fault comes at 10 s)
+    with every estimate finite and every column of both last layers exactly zero, the
+    sparsity this map is for. (The leak was NaN on a zero column before: K(W) W was computed
+    as the Hessian, unbounded there, times W.)"""
+    system = sc.Spacecraft()
+    with pytest.raises(ConfigurationError, match="eps = 0.*dual=True"):
+        sc.observer(system, "md", "learned", eps=0.0, dual=False, substeps=8)
+    obs = sc.observer(system, "md", "learned", eps=0.0)
+    assert obs.dual and float(obs.sigma_s) > 0
+    traj = sc.run_scenario(
+        "B", horizon=3.0, noise_std=1e-4, seed=1, observer=obs, save_every=100
+    ).trajectory
+    assert all(np.isfinite(np.asarray(a)).all() for a in traj.observer.monitored)
+    wa, ws = obs.weights(traj.observer)
+    assert np.all(np.asarray(wa) == 0.0) and np.all(np.asarray(ws) == 0.0)

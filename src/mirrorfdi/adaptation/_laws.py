@@ -72,7 +72,7 @@ def dual_rate(
     step = _gradient_step(w, phi, error, gamma, mask)
     if normalisation is not None:
         step = step / _normaliser(w, phi, normalisation)
-    return step - sigma * mirror_map.hessian_vector_product(w, w)
+    return step - sigma * mirror_map.curvature_times_weights(w)
 
 
 def _gradient_step(w, phi, error, gamma, mask) -> Weights:

@@ -49,6 +49,12 @@ class AbstractMirrorMap(eqx.Module):
         (forward mode); the maps here override it with closed forms."""
         return jax.jvp(self.grad_potential, (w,), (v,))[1]
 
+    def curvature_times_weights(self, w: Weights) -> Weights:
+        r"""$K(W)\,W$ column by column, the leak of the dual law (`dual_rate`). This generic
+        form is `hessian_vector_product` at $v = W$; a map whose Hessian is unbounded where
+        $K(W)W$ is not overrides it with the closed form."""
+        return self.hessian_vector_product(w, w)
+
     def grad_conjugate(self, theta: Weights) -> Weights:
         r"""$\nabla\psi^*(\Theta)$: the weights $W$ with $\nabla\psi(W) = \Theta$, the map
         from the dual (mirror) variables back to the weights. This generic form takes
@@ -188,12 +194,30 @@ class ElasticNet(AbstractMirrorMap):
         return a[None, :] * v - (b * jnp.sum(w * v, axis=0))[None, :] * w
 
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
+        """Column $j$: $K_j^{-1} v_j$. With $\epsilon = 0$ a zero column's curvature is
+        unbounded, and its $K_j^{-1} v_j$ is 0: the limit across it, where the dual form
+        holds the column at zero while $\|\theta_j\| \le \alpha$ (the primal law cannot
+        leave zero there; `AdaptiveObserver` asks for the dual form at $\epsilon = 0$)."""
         s = self._s(w)
+        zero = s == 0.0  # only with eps = 0
+        s = jnp.where(zero, 1.0, s)
         a = self.beta * self.xi + self.alpha / s
         b = self.alpha / s**3
         denom = self.beta * self.xi + self.alpha * self.eps / s**3  # = a - b ||w||^2
         wv = jnp.sum(w * v, axis=0)
-        return (v + (b * wv / denom)[None, :] * w) / a[None, :]
+        out = (v + (b * wv / denom)[None, :] * w) / a[None, :]
+        return jnp.where(zero[None, :], 0.0, out)
+
+    def curvature_times_weights(self, w: Weights) -> Weights:
+        r"""Column $j$: $K_j w_j = (\beta\xi_j + \alpha\epsilon / s_j^3)\, w_j$, the
+        Hessian's two terms along $w_j$ combined (no cancellation between $\alpha/s_j$
+        and $\alpha\|w_j\|^2/s_j^3$), and 0 on a zero column with $\epsilon = 0$ (the
+        limit; `hessian_vector_product` is unbounded there)."""
+        s = self._s(w)
+        zero = s == 0.0
+        s = jnp.where(zero, 1.0, s)
+        factor = self.beta * self.xi + self.alpha * self.eps / s**3
+        return jnp.where(zero[None, :], 0.0, factor[None, :] * w)
 
 
 def dense_column_hessian(mirror_map: AbstractMirrorMap, w: Weights, column: int) -> jax.Array:

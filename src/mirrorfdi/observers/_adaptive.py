@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 from .._core.batching import looped_when_batched
 from .._core.errors import ConfigurationError, ShapeError
 from .._core.numerics import float_array, traced_once
-from ..adaptation import AbstractMirrorMap, Euclidean, dual_rate, weight_rate
+from ..adaptation import AbstractMirrorMap, ElasticNet, Euclidean, dual_rate, weight_rate
 from ..simulation import RK4, AbstractObserver
 from ._features import AbstractFeatures
 
@@ -143,6 +143,13 @@ class AdaptiveObserver(AbstractObserver):
         if self.warmup.shape != () or not np.asarray(self.warmup) >= 0.0:  # False for NaN too
             raise ValueError(f"warmup must be a time >= 0 in s, got {warmup!r}.")
         self.dual = bool(dual)
+        for name, m in (("actuator_map", self.actuator_map), ("sensor_map", self.sensor_map)):
+            if not self.dual and isinstance(m, ElasticNet) and _is_zero(m.eps):
+                raise ConfigurationError(
+                    f"{name} is an elastic net with eps = 0, whose curvature is unbounded at "
+                    f"a zero column: the primal law (dual=False) cannot leave zero there. "
+                    f"Use dual=True (exact at eps = 0) or eps > 0."
+                )
         if step_share is not None and not (
             isinstance(step_share, (int, float))
             and not isinstance(step_share, bool)
@@ -337,6 +344,11 @@ def _rates_given_features(observer, system, state, phi_a, phi_s, y, u, adapt) ->
     return ObserverState(
         x_hat=x_dot, wa=adapt * wa_dot, ws=adapt * ws_dot, adapt_from=jnp.zeros(())
     )
+
+
+def _is_zero(value) -> bool:
+    """Whether ``value`` is a concrete 0 (a traced one is not checked)."""
+    return not isinstance(value, jax.core.Tracer) and bool(np.all(np.asarray(value) == 0.0))
 
 
 def _mask(name, mask):
