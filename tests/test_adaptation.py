@@ -291,8 +291,8 @@ def test_the_dual_leak_is_the_curvature_times_the_weights_and_finite_at_eps_zero
     Hessian is finite; with eps = 0 a zero column (unbounded curvature) gets the limit 0, and
     every other column (beta xi_j) w_j, as (alpha/s - alpha |w|^2/s^3) w cancels exactly.
     The inverse Hessian of such a column is 0, the others' the dense inverse's."""
+    w = np.where(np.abs(w) < np.finfo(float).tiny, 0.0, w)  # XLA's CPU flushes subnormals
     if zero is not None:
-        w = w.copy()
         w[:, zero] = 0.0
     mm = ElasticNet(alpha=alpha, beta=beta, eps=eps, xi=[xi, 2 * xi])
     got = np.asarray(mm.curvature_times_weights(jnp.asarray(w)))
@@ -300,17 +300,23 @@ def test_the_dual_leak_is_the_curvature_times_the_weights_and_finite_at_eps_zero
     assert np.isfinite(got).all() and np.isfinite(inverse).all()
     for j in range(2):
         norm = np.linalg.norm(w[:, j])
-        if eps == 0 and norm == 0:
-            assert np.all(got[:, j] == 0.0) and np.all(inverse[:, j] == 0.0)
+        if eps == 0 and not np.any(w[:, j]):
+            assert np.all(got[:, j] == 0.0)
+            # alpha = 0 is the ridge alone, K = beta xi_j I (autodiff's Hessian is NaN there;
+            # XLA's CPU flushes a subnormal alpha to 0)
+            limit = 0.0 if alpha >= np.finfo(float).tiny else 1.0 / (beta * xi * (1 + j))
+            np.testing.assert_allclose(inverse[:, j], limit, rtol=1e-15)
             continue
         if eps == 0 and norm < 1e-6:
             continue  # the dense Hessian's alpha / s^3 overflows its cancellation here
         k = np.asarray(dense_column_hessian(mm, jnp.asarray(w), j))
         expected = k @ w[:, j]
-        scale = (beta * xi * (1 + j) + alpha / np.sqrt(norm**2 + eps)) * max(norm, 1e-300)
-        np.testing.assert_allclose(got[:, j], expected, rtol=0, atol=1e-10 * scale)
+        # the largest entry of K times that of w (|w|^2 may underflow where w does not)
+        scale = (beta * xi * (1 + j) + alpha / np.sqrt(norm**2 + eps)) * np.abs(w[:, j]).max()
+        np.testing.assert_allclose(got[:, j], expected, rtol=1e-10, atol=1e-10 * scale)
         if eps == 0:
-            np.testing.assert_allclose(got[:, j], beta * xi * (1 + j) * w[:, j], rtol=1e-13)
+            expected = beta * xi * (1 + j) * w[:, j]  # to a subnormal, which XLA flushes
+            np.testing.assert_allclose(got[:, j], expected, rtol=1e-13, atol=np.finfo(float).tiny)
         np.testing.assert_allclose(
             inverse[:, j], np.linalg.solve(k, np.ones(5)), rtol=1e-8, atol=1e-12
         )

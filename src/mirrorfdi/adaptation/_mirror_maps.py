@@ -194,30 +194,36 @@ class ElasticNet(AbstractMirrorMap):
         return a[None, :] * v - (b * jnp.sum(w * v, axis=0))[None, :] * w
 
     def inverse_hessian_vector_product(self, w: Weights, v: Weights) -> Weights:
-        """Column $j$: $K_j^{-1} v_j$. With $\epsilon = 0$ a zero column's curvature is
-        unbounded, and its $K_j^{-1} v_j$ is 0: the limit across it, where the dual form
-        holds the column at zero while $\|\theta_j\| \le \alpha$ (the primal law cannot
-        leave zero there; `AdaptiveObserver` asks for the dual form at $\epsilon = 0$)."""
-        s = self._s(w)
-        zero = s == 0.0  # only with eps = 0
-        s = jnp.where(zero, 1.0, s)
-        a = self.beta * self.xi + self.alpha / s
-        b = self.alpha / s**3
-        denom = self.beta * self.xi + self.alpha * self.eps / s**3  # = a - b ||w||^2
-        wv = jnp.sum(w * v, axis=0)
-        out = (v + (b * wv / denom)[None, :] * w) / a[None, :]
-        return jnp.where(zero[None, :], 0.0, out)
+        r"""Column $j$: $K_j^{-1} v_j$, written with $u_j = w_j / s_j$ ($\|u_j\| \le 1$) and
+        $r_j = \alpha / s_j$ so that no power of a small $s_j$ under- or overflows:
+        $K_j^{-1} v = (v + \frac{r_j\,(u_j^T v)}{\beta\xi_j + r_j\epsilon/s_j^2}\,u_j) / a_j$.
+        With $\epsilon = 0$ (and $\alpha > 0$) a zero column's curvature is unbounded, and its
+        $K_j^{-1} v_j$ is 0: the limit across it, where the dual form holds the column at
+        zero while $\|\theta_j\| \le \alpha$ (the primal law cannot leave zero there;
+        `AdaptiveObserver` asks for the dual form at $\epsilon = 0$)."""
+        r, u, eps_over_s2, unbounded = self._column_terms(w)
+        a = self.beta * self.xi + r
+        denom = self.beta * self.xi + r * eps_over_s2  # = a - b ||w||^2
+        uv = jnp.sum(u * v, axis=0)
+        out = (v + (r * uv / denom)[None, :] * u) / a[None, :]
+        return jnp.where(unbounded[None, :], 0.0, out)
 
     def curvature_times_weights(self, w: Weights) -> Weights:
         r"""Column $j$: $K_j w_j = (\beta\xi_j + \alpha\epsilon / s_j^3)\, w_j$, the
         Hessian's two terms along $w_j$ combined (no cancellation between $\alpha/s_j$
-        and $\alpha\|w_j\|^2/s_j^3$), and 0 on a zero column with $\epsilon = 0$ (the
-        limit; `hessian_vector_product` is unbounded there)."""
+        and $\alpha\|w_j\|^2/s_j^3$); with $\epsilon = 0$, $\beta\xi_j w_j$, and 0 on a
+        zero column (the limit; `hessian_vector_product` is unbounded there)."""
+        r, _, eps_over_s2, _ = self._column_terms(w)
+        return (self.beta * self.xi + r * eps_over_s2)[None, :] * w
+
+    def _column_terms(self, w: Weights):
+        r"""Per column: $\alpha / s_j$, $w_j / s_j$, $\epsilon / s_j^2$, and whether the
+        curvature is unbounded ($s_j = 0$, only with $\epsilon = 0$, and $\alpha > 0$)."""
         s = self._s(w)
         zero = s == 0.0
-        s = jnp.where(zero, 1.0, s)
-        factor = self.beta * self.xi + self.alpha * self.eps / s**3
-        return jnp.where(zero[None, :], 0.0, factor[None, :] * w)
+        s = jnp.where(zero, 1.0, s)  # a zero column's u is 0 and its r unused, or alpha = 0
+        eps_over_s2 = jnp.where(self.eps > 0, self.eps / s**2, 0.0)
+        return self.alpha / s, w / s[None, :], eps_over_s2, zero & (self.alpha > 0)
 
 
 def dense_column_hessian(mirror_map: AbstractMirrorMap, w: Weights, column: int) -> jax.Array:
