@@ -8,7 +8,7 @@ a small fused kernel over the batch, each paying the runtime's dispatch and a ro
 through memory. Those operations are cheaper one run at a time, all of them in one
 function: one run compiled whole runs them from registers and cache. The case study's
 learned observer (its field apart from the networks) gained a fifth in batches of 256, its
-primal law a third; the Kalman filters' Jacobians and sigma points, looped the same way, lost
+primal law 1.3 to 1.6 times; the Kalman filters' Jacobians and sigma points, looped the same way, lost
 5 to 10 %, and stay vectorised (docs/benchmarks.md).
 
 `looped_when_batched(fn)` is ``fn`` itself, except under `vmap`: there the batch runs
@@ -17,9 +17,9 @@ function when this process compiles loops whole (`loops_compiled_whole`; the com
 setting, `mirrorfdi.enable_single_kernel_loops`). In a process that does not, a loop over
 the runs would be run kernel by kernel, so the batch is `vmap`-ped as usual, and so it is
 within `vectorised_batches()` (XLA's cost analysis counts a loop's body once, so a FLOP
-count of a batch needs the vectorised program). Derivatives
-are those of ``fn`` (a custom JVP: a custom batching rule alone has no reverse mode), and
-a batch of derivatives (`jax.jacfwd`) is `vmap`-ped.
+count of a batch needs the vectorised program). Derivatives are those of ``fn`` (a custom
+JVP: a custom batching rule alone has no reverse mode), and a batch of derivatives
+(`jax.jacfwd`) is `vmap`-ped.
 """
 
 from collections.abc import Callable
@@ -31,7 +31,6 @@ import jax
 from jax.custom_batching import custom_vmap
 
 from .compilation import loops_compiled_whole
-
 
 _VECTORISED = ContextVar("vectorised_batches", default=False)
 

@@ -222,9 +222,9 @@ class AdaptiveObserver(AbstractObserver):
         The two feature networks are evaluated first and the rest of the field apart from
         them: under `vmap` the networks' layers are matrix products over all runs, and the
         rest runs one run at a time in a loop compiled whole
-        (`mirrorfdi._core.batching.looped_when_batched`), rather than as a hundred small
-        kernels over the batch. Measured on the case study's batch of 256 (docs/benchmarks.md):
-        1.1 to 1.2 times as fast, the primal law 1.3 to 1.4."""
+        (`mirrorfdi._core.batching.looped_when_batched`), rather than as some sixty small
+        kernels per RK4 stage over the batch. Measured on the case study's batch of 256
+        (docs/benchmarks.md): a fifth faster in 2 chunks, the primal law 1.3 to 1.6 times."""
         phi_a = self.actuator_features(state.x_hat, u)
         phi_s = self.sensor_features(state.x_hat, u)
         adapt = jnp.asarray(adapt, dtype=phi_a.dtype)
