@@ -46,6 +46,23 @@ def vectorised_batches():
         _VECTORISED.reset(token)
 
 
+def with_batch_rule(fn: Callable, rule: Callable, derivative_of: Callable) -> Callable:
+    """``fn`` (of arrays), batched under `vmap` by ``rule(in_batched, *args)`` (which
+    returns the batch's results and which of them are batched, as
+    `jax.custom_batching.custom_vmap`'s rule does, less the axis size), with the derivatives
+    of ``derivative_of`` (the same mathematics): a custom batching rule alone has no reverse
+    mode, so `jax.grad` goes through a custom JVP."""
+    batched_by_rule = custom_vmap(fn)
+    batched_by_rule.def_vmap(lambda _size, in_batched, *args: rule(in_batched, *args))
+    with_derivative = jax.custom_jvp(lambda *args: batched_by_rule(*args))
+
+    @with_derivative.defjvp
+    def _derivative(primals, tangents):
+        return batched_by_rule(*primals), jax.jvp(derivative_of, primals, tangents)[1]
+
+    return with_derivative
+
+
 def looped_when_batched(fn: Callable) -> Callable:
     """``fn``, batched under `vmap` by a loop over the runs (module docstring).
 
@@ -63,11 +80,7 @@ def looped_when_batched(fn: Callable) -> Callable:
         def flat(*leaves):
             return fn(*eqx.combine(jax.tree.unflatten(treedef, list(leaves)), static))
 
-        batched_by_loop = custom_vmap(flat)
-
-        @batched_by_loop.def_vmap
-        def _batched(axis_size, in_batched, *leaves):
-            del axis_size
+        def rule(in_batched, *leaves):
             if not any(in_batched):
                 out = flat(*leaves)
                 return out, jax.tree.map(lambda _: False, out)
@@ -86,12 +99,6 @@ def looped_when_batched(fn: Callable) -> Callable:
             out = jax.lax.map(one_run, [leaves[i] for i in where])
             return out, jax.tree.map(lambda _: True, out)
 
-        with_derivative = jax.custom_jvp(lambda *leaves: batched_by_loop(*leaves))
-
-        @with_derivative.defjvp
-        def _derivative(primals, tangents):
-            return batched_by_loop(*primals), jax.jvp(flat, primals, tangents)[1]
-
-        return with_derivative(*leaves)
+        return with_batch_rule(flat, rule, flat)(*leaves)
 
     return wrapped

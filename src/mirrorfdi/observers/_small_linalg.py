@@ -21,9 +21,9 @@ the library's to rounding (tests/test_small_linalg.py).
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
-from jax.custom_batching import custom_vmap
 from jaxtyping import Array, Float
 
+from .._core.batching import with_batch_rule
 from .._core.errors import ShapeError
 
 #: The largest inner dimension or matrix size written out; above it, YNNPACK and LAPACK.
@@ -33,28 +33,15 @@ UNROLL_MAX = 16
 def _library_when_batched(library):
     """Decorator: the written-out function, except under `vmap`, where ``library`` (the same
     mathematics) is batched instead, and for derivatives, which are the library's (so that
-    `jax.grad` works through them: a custom batching rule alone has no reverse mode)."""
+    `jax.grad` works through them)."""
 
-    def decorate(written_out):
-        batched_by_library = custom_vmap(written_out)
+    def rule(in_batched, *args):
+        if not any(in_batched):
+            return library(*args), False
+        axes = tuple(0 if batched else None for batched in in_batched)
+        return jax.vmap(library, in_axes=axes)(*args), True
 
-        @batched_by_library.def_vmap
-        def _batched(axis_size, in_batched, *args):
-            del axis_size
-            if not any(in_batched):
-                return library(*args), False
-            axes = tuple(0 if batched else None for batched in in_batched)
-            return jax.vmap(library, in_axes=axes)(*args), True
-
-        fn = jax.custom_jvp(lambda *args: batched_by_library(*args))
-
-        @fn.defjvp
-        def _derivative(primals, tangents):
-            return batched_by_library(*primals), jax.jvp(library, primals, tangents)[1]
-
-        return fn
-
-    return decorate
+    return lambda written_out: with_batch_rule(written_out, rule, library)
 
 
 def matmul(a: Float[Array, "m k"], b: Float[Array, "k ..."]) -> Float[Array, "m ..."]:
