@@ -116,6 +116,27 @@ def cli_said(result) -> str:
     return " ".join((str(result.exception) + result.output).replace("│", " ").split())
 
 
+def learned_observer_run(n_steps: int = 1200, save_every: int = 40):
+    """``run(key)``: Scenario B with the case study's learned MD observer (past its 1 s
+    warm-up at the default 1200 samples), measurement noise of 1e-4 drawn from ``key``; a
+    function of the key alone, so that a batch of keys is a batch of runs."""
+    from mirrorfdi.casestudies import spacecraft as sc
+    from mirrorfdi.casestudies.spacecraft import _reproduce as rep
+    from mirrorfdi.simulation import simulate
+
+    system = sc.Spacecraft()
+    controller = sc.AttitudePD(system)
+    observer = rep.method_observer(system, "md")
+    noise = sc.measurement_noise(1e-4, 1e-4, system=system)
+    x0 = sc.initial_state(system, controller.reference)
+
+    def run(key):
+        return simulate(system, controller, sc.scenario("B"), x0, dt=1e-3, n_steps=n_steps,
+                        noise=noise, key=key, observer=observer, save_every=save_every)
+
+    return run
+
+
 class ToyChunk:
     """Rows that depend on the run id only, as a campaign's do; run ``fail`` raises, and a
     chunk takes ``pause`` seconds. Picklable: executors ship it to other processes."""

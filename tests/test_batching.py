@@ -8,11 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import learned_observer_run
 from mirrorfdi._core import compilation
 from mirrorfdi._core.batching import looped_when_batched, vectorised_batches
-from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.casestudies.spacecraft import _reproduce as rep
-from mirrorfdi.simulation import simulate
 
 EPS = np.finfo(float).eps
 
@@ -124,17 +122,7 @@ def test_learned_observer_runs_in_a_batch_equal_each_run_alone():
     (the networks' layers batched), against each run alone. The same arithmetic compiled
     into two programs through a contracting observer: equal to rounding (bound 1e-11 of
     each array's scale, as for loops compiled whole in tests/test_loop_kernels.py)."""
-    system = sc.Spacecraft()
-    controller = sc.AttitudePD(system)
-    observer = rep.method_observer(system, "md")
-    noise = sc.measurement_noise(1e-4, 1e-4, system=system)
-    x0 = sc.initial_state(system, controller.reference)
-
-    @jax.jit
-    def run(key):
-        return simulate(system, controller, sc.scenario("B"), x0, dt=1e-3, n_steps=1200,
-                        noise=noise, key=key, observer=observer, save_every=40)
-
+    run = jax.jit(learned_observer_run())
     keys = jax.random.split(jax.random.key(7), 3)
     batch = jax.jit(jax.vmap(run))(keys)
     for i in range(3):

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,28 +125,19 @@ def test_loops_are_compiled_whole_only_when_asked_before_the_backend_starts():
     assert not kept["whole"]
 
 
-RUN = """
+# the tests' own helper, from this folder (the fresh process runs from wherever pytest does)
+RUN = f"""
 import json, sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
 import jax, numpy as np
 import mirrorfdi
 mirrorfdi.enable_x64()
-from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.casestudies.spacecraft import _reproduce as rep
-from mirrorfdi.simulation import simulate
-system = sc.Spacecraft()
-controller = sc.AttitudePD(system)
-observer = rep.method_observer(system, "md")
-noise = sc.measurement_noise(1e-4, 1e-4, system=system)
-x0 = sc.initial_state(system, controller.reference)
-
-def run(key):
-    return simulate(system, controller, sc.scenario("B"), x0, dt=1e-3, n_steps=1600,
-                    noise=noise, key=key, observer=observer, save_every=20)
-
+from helpers import learned_observer_run
+run = learned_observer_run(n_steps=1600, save_every=20)
 compiled = jax.jit(run).lower(jax.random.key(3)).compile()
 traj = compiled(jax.random.key(3))
 np.savez(sys.argv[1], traj.x, *jax.tree.leaves(traj.observer))
-print(json.dumps({"loops_whole": compiled.as_text().count('xla_cpu_small_call="true"')}))
+print(json.dumps({{"loops_whole": compiled.as_text().count('xla_cpu_small_call="true"')}}))
 """
 
 

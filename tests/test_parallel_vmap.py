@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers import learned_observer_run
 from mirrorfdi import ShapeError
 from mirrorfdi.casestudies import spacecraft as sc
-from mirrorfdi.casestudies.spacecraft import _reproduce as rep
 from mirrorfdi.simulation import _parallel, parallel_vmap, simulate
 from mirrorfdi.simulation._parallel import _compile, chunk_indices
 from mirrorfdi.systems import ScenarioDistribution, sample_scenarios
@@ -199,16 +199,7 @@ def test_learned_observer_batch_equals_one_vmap():
     fused and vectorised differently, through a contracting observer: the runs agree to
     rounding (measured 5e-17 of each array's scale; bound 1e-11, as for loops compiled
     whole in tests/test_loop_kernels.py)."""
-    system = sc.Spacecraft()
-    controller = sc.AttitudePD(system)
-    observer = rep.method_observer(system, "md")
-    noise = sc.measurement_noise(1e-4, 1e-4, system=system)
-    x0 = sc.initial_state(system, controller.reference)
-
-    def run(key):
-        return simulate(system, controller, sc.scenario("B"), x0, dt=1e-3, n_steps=1200,
-                        noise=noise, key=key, observer=observer, save_every=40)
-
+    run = learned_observer_run()
     keys = jax.random.split(jax.random.key(7), 3)
     expected = jax.vmap(run)(keys)
     got = parallel_vmap(run, workers=2)(keys)
